@@ -1,0 +1,54 @@
+"""The budget switch: ``MGVN_BUDGET`` = ``smoke`` | ``book`` | ``full``.
+
+Every chapter reads its sizes from :func:`current` and prints them at its top:
+
+- ``smoke``: every chapter in under a minute (CI builds the book at this budget);
+- ``book``: the default; the whole book in well under an hour on a 2-core laptop;
+- ``full``: the sizes the stored results in ``results/`` were produced with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+BUDGETS = ("smoke", "book", "full")
+DEFAULT = "book"
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    """Sizes a chapter may spend; a chapter scales its live runs by these."""
+
+    name: str
+    eval_frames: int  # frames per policy for the episodes-per-2000-frames metric
+    eval_episodes_per_goal: int  # fixed-start episodes per goal for success rate and SPL
+    train_frames: int  # frames of one live training run in a chapter
+    seeds: int  # seeds per live comparison
+    minutes_per_chapter: float  # what a chapter is expected to take at this budget (2 cores)
+
+    def describe(self) -> str:
+        return (f"MGVN_BUDGET={self.name}: {self.train_frames:,} training frames per live run, "
+                f"{self.seeds} seed(s), {self.eval_frames:,} evaluation frames, "
+                f"about {self.minutes_per_chapter:g} min per chapter on 2 cores")
+
+
+_TABLE = {
+    "smoke": Budget("smoke", eval_frames=4_000, eval_episodes_per_goal=5, train_frames=3_000, seeds=1,
+                    minutes_per_chapter=1),
+    "book": Budget("book", eval_frames=40_000, eval_episodes_per_goal=30, train_frames=120_000, seeds=2,
+                   minutes_per_chapter=6),
+    "full": Budget("full", eval_frames=200_000, eval_episodes_per_goal=100, train_frames=600_000, seeds=3,
+                   minutes_per_chapter=30),
+}
+
+
+def get(name: str) -> Budget:
+    if name not in _TABLE:
+        raise ValueError(f"unknown budget {name!r}: MGVN_BUDGET must be one of {', '.join(BUDGETS)}")
+    return _TABLE[name]
+
+
+def current() -> Budget:
+    """The budget named by ``$MGVN_BUDGET`` (default ``book``)."""
+    return get(os.environ.get("MGVN_BUDGET", DEFAULT).strip().lower() or DEFAULT)

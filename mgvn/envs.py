@@ -1,0 +1,234 @@
+"""Goal-conditioned navigation as a gymnasium environment, single and batched.
+
+Both read the tables of a :class:`~mgvn.scenes.graph.SceneGraph`: a step is a
+table lookup, and an observation is a row of the scene's observation table,
+which is held once however many environments step the scene.
+"""
+
+from __future__ import annotations
+
+import numbers
+from typing import NamedTuple, Sequence
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from .scenes.graph import ACTION_NAMES, MOVE_FORWARD, ROTATE_LEFT, ROTATE_RIGHT, SceneGraph, load_scene
+from .scenes.spec import CATEGORIES
+
+__all__ = ["NavigationEnv", "BatchedNavigation", "ENV_IDS", "MAX_EPISODE_STEPS", "MOVE_FORWARD",
+           "ROTATE_LEFT", "ROTATE_RIGHT", "ACTION_NAMES", "resolve_goals"]
+
+# SPEC §1: training episodes run until the goal is reached. A random walk reaches a
+# goal of the largest room in about a thousand steps on average; this cap only
+# keeps a stuck policy from running forever.
+MAX_EPISODE_STEPS = 5000
+ENV_IDS = {c: f"mgvn/{c}-v0" for c in CATEGORIES}
+
+
+def _check_int(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
+    return int(value)
+
+
+def resolve_goals(scene: SceneGraph, goals: Sequence[int] | None, num_goals: int, goal_seed: int) -> np.ndarray:
+    """The goal states of a task: ``goals`` checked against the candidates, or ``num_goals`` chosen."""
+    if goals is None:
+        return scene.choose_goals(_check_int("num_goals", num_goals), _check_int("goal_seed", goal_seed))
+    goals = np.asarray([_check_int("goal", g) for g in goals], dtype=np.int64)
+    if len(goals) == 0:
+        raise ValueError("goals must name at least one goal state")
+    bad = goals[~np.isin(goals, scene.goal_candidates)]
+    if len(bad):
+        raise ValueError(f"{scene.name}: state(s) {bad.tolist()} are not goal candidates; allowed are the "
+                         f"{len(scene.goal_candidates)} states in scene.goal_candidates (views with enough content)")
+    return goals
+
+
+class NavigationEnv(gym.Env):
+    """Navigate to the pose whose view is the goal image.
+
+    ## Description
+    The agent stands on a 0.5 m grid in a room and sees an 84x84 first-person
+    view; it is shown the view from its goal pose and must stand there
+    (Rao et al. 2021, Sec. III-A; SPEC §1).
+
+    ## Action Space
+    ``Discrete(3)``: 0 MoveForward (0.5 m; a blocked move leaves the pose as it
+    is), 1 RotateLeft (90 degrees), 2 RotateRight (90 degrees).
+
+    ## Observation Space
+    ``Dict(observation=Box(0, 255, (84, 84, 3), uint8), goal=Box(0, 255, (84, 84, 3), uint8))``.
+
+    ## Rewards
+    1.0 on the step that reaches the goal pose, 0 otherwise (no shaping).
+
+    ## Episode End
+    Termination when the goal pose is reached; truncation after
+    ``max_episode_steps`` (default ``MAX_EPISODE_STEPS`` = 5000, set by the
+    registration's ``TimeLimit``).
+
+    ## Arguments
+    ``category`` (Bathroom, Bedroom, LivingRoom, Kitchen), ``scene_seed`` (int),
+    ``goals`` (goal-candidate state ids) or ``num_goals`` and ``goal_seed``
+    (chosen spread over the room), or ``scene`` (a prebuilt or imported
+    :class:`SceneGraph`). ``reset(options={"goal": state})`` or
+    ``{"goal_index": i}`` picks the goal; otherwise it is drawn from the goal set.
+    The start pose is drawn uniformly from the other states.
+
+    ``info``: ``state``, ``goal``, ``pose`` (x, y metres, rotation degrees) and
+    ``distance`` (shortest-path actions to the goal).
+
+    ## Version History
+    v0: first version.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(self, category: str = "Bathroom", scene_seed: int = 0, goals: Sequence[int] | None = None,
+                 num_goals: int = 4, goal_seed: int = 0, scene: SceneGraph | None = None,
+                 render_mode: str | None = None):
+        if scene is None:
+            if category not in CATEGORIES:
+                raise ValueError(f"unknown scene category {category!r}; choose one of {', '.join(CATEGORIES)}")
+            scene = load_scene(category, _check_int("scene_seed", scene_seed))
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.scene = scene
+        self.goals = resolve_goals(scene, goals, num_goals, goal_seed)
+        self.render_mode = render_mode
+        image = spaces.Box(0, 255, scene.observations.shape[1:], np.uint8)
+        self.observation_space = spaces.Dict({"observation": image, "goal": image})
+        self.action_space = spaces.Discrete(3)
+        self.state = 0
+        self.goal = int(self.goals[0])
+
+    def _obs(self):
+        o = self.scene.observations
+        return {"observation": o[self.state].copy(), "goal": o[self.goal].copy()}
+
+    def _info(self):
+        return {"state": self.state, "goal": self.goal, "pose": tuple(float(v) for v in self.scene.poses[self.state]),
+                "distance": int(self.scene.distances[self.state, self.goal])}
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        unknown = set(options) - {"goal", "goal_index", "start"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: 'goal', 'goal_index', 'start'")
+        if "goal" in options and "goal_index" in options:
+            raise ValueError("give either options['goal'] (a state id) or options['goal_index'], not both")
+        if "goal" in options:
+            self.goal = int(resolve_goals(self.scene, [options["goal"]], 1, 0)[0])
+        elif "goal_index" in options:
+            i = _check_int("goal_index", options["goal_index"])
+            if not 0 <= i < len(self.goals):
+                raise IndexError(f"goal_index {i} out of range: this env has {len(self.goals)} goals (0..{len(self.goals) - 1})")
+            self.goal = int(self.goals[i])
+        else:
+            self.goal = int(self.goals[self.np_random.integers(len(self.goals))])
+        if "start" in options:
+            s = _check_int("start", options["start"])
+            if not 0 <= s < self.scene.num_states:
+                raise IndexError(f"start {s} out of range [0, {self.scene.num_states})")
+            self.state = s
+        else:
+            reachable = np.flatnonzero(self.scene.distances[:, self.goal] > 0)
+            self.state = int(reachable[self.np_random.integers(len(reachable))])
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight), got {action!r}")
+        self.state = int(self.scene.transitions[self.state, int(action)])
+        terminated = self.state == self.goal
+        return self._obs(), float(terminated), terminated, False, self._info()
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            o = self.scene.observations
+            return np.concatenate([o[self.state], np.full((o.shape[1], 4, 3), 255, np.uint8), o[self.goal]], axis=1)
+        return None
+
+
+class BatchStep(NamedTuple):
+    """What :meth:`BatchedNavigation.step` returns, each ``(B,)``."""
+
+    state: np.ndarray  # after auto-reset where an episode ended
+    reward: np.ndarray  # float32
+    terminated: np.ndarray  # bool: the goal was reached
+    truncated: np.ndarray  # bool: the step cap was hit
+    goal: np.ndarray  # goal of the (possibly new) episode
+    prev_goal: np.ndarray  # goal of the step just taken (differs from goal where an episode ended)
+
+
+class BatchedNavigation:
+    """``num_envs`` navigation episodes stepped at once by table lookup.
+
+    Episodes that end are reset on the spot (random start, the next goal in turn:
+    every environment cycles through all goals, as the paper's threads do,
+    Sec. V). Observations are gathered on demand from the scene's single table:
+    ``observation()`` is ``(B, 84, 84, 3) uint8``.
+    """
+
+    def __init__(self, scene: SceneGraph, goals: Sequence[int], num_envs: int, seed: int = 0,
+                 max_episode_steps: int = MAX_EPISODE_STEPS):
+        self.scene = scene
+        self.goals = resolve_goals(scene, goals, 1, 0)
+        self.num_envs = _check_int("num_envs", num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps)
+        self.rng = np.random.default_rng(_check_int("seed", seed))
+        self._T = np.ascontiguousarray(scene.transitions)
+        self.goal_index = np.arange(self.num_envs) % len(self.goals)
+        self.goal = self.goals[self.goal_index]
+        self.state = np.zeros(self.num_envs, dtype=np.int64)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._reset_where(np.ones(self.num_envs, dtype=bool))
+
+    def _reset_where(self, mask: np.ndarray) -> None:
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            return
+        N = self.scene.num_states
+        start = self.rng.integers(0, N, size=len(idx))
+        # a start on the goal itself is redrawn (the episode would be empty)
+        clash = start == self.goal[idx]
+        while clash.any():
+            start[clash] = self.rng.integers(0, N, size=int(clash.sum()))
+            clash = start == self.goal[idx]
+        self.state[idx] = start
+        self.steps[idx] = 0
+
+    def observation(self) -> np.ndarray:
+        return self.scene.observations[self.state]
+
+    def goal_observation(self) -> np.ndarray:
+        return self.scene.observations[self.goal]
+
+    def step(self, actions: np.ndarray) -> BatchStep:
+        actions = np.asarray(actions)
+        self.state = self._T[self.state, actions]
+        self.steps += 1
+        terminated = self.state == self.goal
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        reward = terminated.astype(np.float32)
+        prev_goal = self.goal.copy()
+        done = terminated | truncated
+        if done.any():
+            self.goal_index[done] = (self.goal_index[done] + 1) % len(self.goals)
+            self.goal[done] = self.goals[self.goal_index[done]]
+            self._reset_where(done)
+        return BatchStep(self.state.copy(), reward, terminated, truncated, self.goal.copy(), prev_goal)
+
+
+def register_envs() -> None:
+    """Register ``mgvn/<Category>-v0`` for the four categories (idempotent)."""
+    for category, env_id in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point="mgvn.envs:NavigationEnv", kwargs={"category": category},
+                         max_episode_steps=MAX_EPISODE_STEPS)

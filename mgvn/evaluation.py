@@ -1,0 +1,189 @@
+"""Reference policies and the paper's metrics.
+
+A *policy* here acts on a batch of environments of one scene:
+
+- ``policy.reset(mask)`` forgets the memory of the environments where ``mask`` is
+  True (their episodes just began);
+- ``policy.act(states, goals, rng) -> actions`` with ``states, goals: (B,) int``.
+
+Policies that look at images read them from ``scene.observations[states]``; the
+random walk and the shortest-path oracle read nothing but the tables.
+
+Metrics (each a plain function):
+
+- :func:`episodes_per_2000_frames`: the paper's training metric, "the number of
+  episodes that terminate in every 2000 frames over all goals" (Sec. V);
+- :func:`success_rate`, :func:`spl` (Anderson et al. 2018, Eq. 1), :func:`mean_path_length`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Sequence
+
+import numpy as np
+
+from .envs import BatchedNavigation
+from .scenes.graph import SceneGraph
+
+FRAMES_PER_POINT = 2000  # paper Sec. V
+
+
+class RandomPolicy:
+    """Uniform over the three actions."""
+
+    def reset(self, mask: np.ndarray) -> None:
+        pass
+
+    def act(self, states: np.ndarray, goals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return rng.integers(0, 3, size=len(states))
+
+
+class ShortestPathPolicy:
+    """The oracle: an action that lowers the shortest-path distance to the goal (ties broken at random)."""
+
+    def __init__(self, scene: SceneGraph):
+        self.scene = scene
+        D = scene.distances.astype(np.int64)
+        self._D = np.where(D < 0, 1 << 30, D)
+
+    def reset(self, mask: np.ndarray) -> None:
+        pass
+
+    def act(self, states: np.ndarray, goals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        nxt = self.scene.transitions[states]  # (B, 3)
+        d = self._D[nxt, np.asarray(goals)[:, None]]  # (B, 3)
+        best = d == d.min(1, keepdims=True)
+        noise = rng.random(best.shape)
+        return np.argmax(np.where(best, noise, -1.0), axis=1)
+
+
+# ----------------------------------------------------------------------------- metrics
+
+def episodes_per_2000_frames(episode_ends: np.ndarray, frames: int | None = None) -> float:
+    """Episodes finished per 2000 frames.
+
+    ``episode_ends``: ``(F,)`` bool, one entry per frame (all environments'
+    frames in order), True where an episode reached its goal; ``frames``
+    defaults to ``len(episode_ends)``.
+    """
+    episode_ends = np.asarray(episode_ends, dtype=bool)
+    frames = len(episode_ends) if frames is None else int(frames)
+    if frames <= 0:
+        raise ValueError("frames must be positive")
+    return float(episode_ends.sum()) * FRAMES_PER_POINT / frames
+
+
+def episodes_per_2000_frames_curve(episode_ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The training curve: ``(frames at the end of each 2000-frame window, episodes in it)``."""
+    e = np.asarray(episode_ends, dtype=bool)
+    n = len(e) // FRAMES_PER_POINT
+    counts = e[: n * FRAMES_PER_POINT].reshape(n, FRAMES_PER_POINT).sum(1)
+    return (np.arange(1, n + 1) * FRAMES_PER_POINT), counts
+
+
+def success_rate(successes: Sequence[bool]) -> float:
+    s = np.asarray(successes, dtype=bool)
+    if len(s) == 0:
+        raise ValueError("no episodes")
+    return float(s.mean())
+
+
+def spl(successes: Sequence[bool], shortest: Sequence[int], taken: Sequence[int]) -> float:
+    """Success weighted by path length: ``mean(S_i * l_i / max(p_i, l_i))`` (Anderson et al. 2018).
+
+    ``shortest`` are the shortest-path lengths ``l_i`` (actions), ``taken`` the
+    agent's path lengths ``p_i``.
+    """
+    s = np.asarray(successes, dtype=float)
+    l = np.asarray(shortest, dtype=float)
+    p = np.asarray(taken, dtype=float)
+    if not (len(s) == len(l) == len(p)) or len(s) == 0:
+        raise ValueError("successes, shortest and taken must be non-empty and of one length")
+    if (l < 0).any() or (p < 0).any():
+        raise ValueError("path lengths must be non-negative")
+    return float(np.mean(s * l / np.maximum(np.maximum(p, l), 1e-12)))
+
+
+def mean_path_length(taken: Sequence[int], successes: Sequence[bool] | None = None) -> float:
+    """Mean path length, of the successful episodes only when ``successes`` is given."""
+    p = np.asarray(taken, dtype=float)
+    if successes is not None:
+        p = p[np.asarray(successes, dtype=bool)]
+    return float(p.mean()) if len(p) else float("nan")
+
+
+# -------------------------------------------------------------------------- evaluators
+
+def run_frames(scene: SceneGraph, policy, goals: Sequence[int], frames: int, num_envs: int = 16,
+               seed: int = 0) -> np.ndarray:
+    """Run ``policy`` for ``frames`` frames on ``num_envs`` environments; ``(F,)`` bool episode ends."""
+    env = BatchedNavigation(scene, goals, num_envs, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    policy.reset(np.ones(num_envs, dtype=bool))
+    steps = -(-frames // num_envs)
+    ends = np.zeros((steps, num_envs), dtype=bool)
+    for t in range(steps):
+        r = env.step(policy.act(env.state, env.goal, rng))
+        ends[t] = r.terminated
+        policy.reset(r.terminated | r.truncated)
+    return ends.reshape(-1)[:frames]
+
+
+def evaluate_frames(scene: SceneGraph, policy, goals: Sequence[int], frames: int = 20_000,
+                    num_envs: int = 16, seed: int = 0) -> float:
+    """The paper's metric for ``policy``: episodes per 2000 frames over all goals."""
+    return episodes_per_2000_frames(run_frames(scene, policy, goals, frames, num_envs, seed))
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeStats:
+    """Outcome of fixed-start episodes, each ``(E,)``."""
+
+    goal: np.ndarray
+    start: np.ndarray
+    success: np.ndarray
+    length: np.ndarray
+    shortest: np.ndarray
+
+    @property
+    def success_rate(self) -> float:
+        return success_rate(self.success)
+
+    @property
+    def spl(self) -> float:
+        return spl(self.success, self.shortest, self.length)
+
+    @property
+    def mean_length(self) -> float:
+        return mean_path_length(self.length, self.success)
+
+    def summary(self) -> dict:
+        return {"episodes": int(len(self.success)), "success_rate": self.success_rate, "spl": self.spl,
+                "mean_length": self.mean_length, "mean_shortest": float(np.mean(self.shortest))}
+
+
+def evaluate_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_per_goal: int = 20,
+                      max_steps: int = 500, seed: int = 0) -> EpisodeStats:
+    """Episodes from seeded random starts to each goal, capped at ``max_steps`` actions.
+
+    All episodes run side by side; an episode counts as a success when it stands
+    on its goal within the cap (SPEC §8: the cap is ours; the paper states none).
+    """
+    rng = np.random.default_rng(seed)
+    goals = np.repeat(np.asarray(goals, dtype=np.int64), episodes_per_goal)
+    reach = scene.distances[:, goals] > 0  # (N, E): starts that are not the goal and can reach it
+    start = np.array([rng.choice(np.flatnonzero(reach[:, e])) for e in range(len(goals))])
+    shortest = scene.distances[start, goals].astype(np.int64)
+    state = start.copy()
+    done = np.zeros(len(goals), dtype=bool)
+    length = np.zeros(len(goals), dtype=np.int64)
+    policy.reset(np.ones(len(goals), dtype=bool))
+    for _ in range(max_steps):
+        a = policy.act(state, goals, rng)
+        state = np.where(done, state, scene.transitions[state, a])
+        length += ~done
+        done |= state == goals
+        if done.all():
+            break
+    return EpisodeStats(goals, start, done, length, shortest)
