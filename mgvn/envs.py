@@ -184,6 +184,11 @@ class BatchedNavigation:
         self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps)
         self.rng = np.random.default_rng(_check_int("seed", seed))
         self._T = np.ascontiguousarray(scene.transitions)
+        # a start must be able to reach its goal (imported scenes may have several components)
+        self._can_start = scene.distances[:, self.goals] > 0  # (N, G) bool
+        stuck = ~self._can_start.any(0)
+        if stuck.any():
+            raise ValueError(f"{scene.name}: goal(s) {self.goals[stuck].tolist()} cannot be reached from any other state")
         self.goal_index = np.arange(self.num_envs) % len(self.goals)
         self.goal = self.goals[self.goal_index]
         self.state = np.zeros(self.num_envs, dtype=np.int64)
@@ -196,11 +201,12 @@ class BatchedNavigation:
             return
         N = self.scene.num_states
         start = self.rng.integers(0, N, size=len(idx))
-        # a start on the goal itself is redrawn (the episode would be empty)
-        clash = start == self.goal[idx]
+        # a start on the goal itself (an empty episode) or one that cannot reach it is redrawn
+        gi = self.goal_index[idx]
+        clash = ~self._can_start[start, gi]
         while clash.any():
             start[clash] = self.rng.integers(0, N, size=int(clash.sum()))
-            clash = start == self.goal[idx]
+            clash = ~self._can_start[start, gi]
         self.state[idx] = start
         self.steps[idx] = 0
 
