@@ -1,0 +1,48 @@
+# jupyter-book 1.x (2.x cannot build offline). Built by scripts/build_book.sh.
+title: "Visual navigation with multiple goals"
+author: "the mgvn contributors"
+copyright: "2026"
+logo: ""
+only_build_toc_files: true
+exclude_patterns: [_build, _vendor, _ext, "**.ipynb_checkpoints", "**/__pycache__"]
+
+execute:
+  # force: the cache does not notice a changed MGVN_BUDGET
+  execute_notebooks: force
+  timeout: 1800
+  allow_errors: false
+  stderr_output: show
+
+parse:
+  myst_enable_extensions:
+    - dollarmath
+    - amsmath
+    - colon_fence
+
+html:
+  use_repository_button: false
+  use_issues_button: false
+  use_edit_page_button: false
+  home_page_in_navbar: true
+
+launch_buttons:
+  notebook_interface: jupyterlab
+
+latex:
+  latex_documents:
+    targetname: mgvn.tex
+
+sphinx:
+  # book/_ext/mgvn_book.py adds book/_vendor (offline JavaScript written by
+  # scripts/vendor_js.sh) to html_static_path when that folder exists. Vendored
+  # assets stay out of _static/, whose every .js file jupyter-book adds to every page.
+  local_extensions:
+    mgvn_book: _ext
+  extra_extensions:
+    - sphinx_exercise
+  config:
+    nb_execution_raise_on_error: true
+    nb_execution_show_tb: true
+    nb_merge_streams: true
+    html_show_sourcelink: false
+    suppress_warnings: []
