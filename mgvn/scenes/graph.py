@@ -24,6 +24,7 @@ import dataclasses
 import hashlib
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -232,8 +233,14 @@ def load_scene(category: str, seed: int = 0, progress: bool = False) -> SceneGra
                 graph = SceneGraph(spec.name, z["observations"], z["transitions"], z["distances"], z["cells"],
                                    z["headings"], z["goal_candidates"], z["content"], spec, "generated")
             graph.validate(str(path))
-        except (OSError, ValueError, KeyError):
-            graph = None  # a damaged cache file is rebuilt, never trusted
+            # cheap checks that the tables belong to this spec (a changed file is rebuilt)
+            if not (np.array_equal(graph.cells, np.repeat(spec.free_cells, 4, axis=0))
+                    and np.array_equal(graph.headings, np.tile(np.arange(4), len(spec.free_cells)))
+                    and np.array_equal(graph.transitions, build_transitions(graph.cells, graph.headings))
+                    and (np.diagonal(graph.distances) == 0).all()):
+                raise ValueError(f"{path}: tables do not match the scene spec")
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            graph = None  # a damaged or changed cache file is rebuilt, never trusted
     if graph is None:
         graph = build_graph(spec, progress=progress)
         path.parent.mkdir(parents=True, exist_ok=True)
