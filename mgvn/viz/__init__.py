@@ -1,0 +1,1 @@
+"""Visualisation: meshcat scenes, the episode explorer and matplotlib plots."""
