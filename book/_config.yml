@@ -33,9 +33,10 @@ latex:
     targetname: mgvn.tex
 
 sphinx:
-  # book/_ext/mgvn_book.py adds book/_vendor (offline JavaScript written by
-  # scripts/vendor_js.sh) to html_static_path when that folder exists. Vendored
-  # assets stay out of _static/, whose every .js file jupyter-book adds to every page.
+  # book/_ext/mgvn_book.py: when book/_vendor exists (offline JavaScript written by
+  # scripts/vendor_js.sh) it joins html_static_path, and nb_ipywidgets_js and
+  # mathjax_path point at it. Vendored assets stay out of _static/, whose every
+  # .js file jupyter-book adds to every page.
   local_extensions:
     mgvn_book: _ext
   extra_extensions:
@@ -44,5 +45,5 @@ sphinx:
     nb_execution_raise_on_error: true
     nb_execution_show_tb: true
     nb_merge_streams: true
+    nb_render_markdown_format: myst  # tables printed by cells render as tables
     html_show_sourcelink: false
-    suppress_warnings: []
