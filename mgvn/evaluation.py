@@ -38,6 +38,10 @@ class RandomPolicy:
     def act(self, states: np.ndarray, goals: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return rng.integers(0, 3, size=len(states))
 
+    def action_probs(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(B, 3)``: uniform."""
+        return np.full((len(states), 3), 1.0 / 3.0)
+
 
 class ShortestPathPolicy:
     """The oracle: an action that lowers the shortest-path distance to the goal (ties broken at random)."""
@@ -56,6 +60,13 @@ class ShortestPathPolicy:
         best = d == d.min(1, keepdims=True)
         noise = rng.random(best.shape)
         return np.argmax(np.where(best, noise, -1.0), axis=1)
+
+    def action_probs(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """``(B, 3)``: uniform over the actions that lower the distance to the goal (what ``act`` samples)."""
+        nxt = self.scene.transitions[np.asarray(states)]
+        d = self._D[nxt, np.asarray(goals)[:, None]]
+        best = (d == d.min(1, keepdims=True)).astype(float)
+        return best / best.sum(1, keepdims=True)
 
 
 # ----------------------------------------------------------------------------- metrics
