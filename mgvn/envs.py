@@ -36,14 +36,19 @@ def _check_int(name: str, value) -> int:
 def resolve_goals(scene: SceneGraph, goals: Sequence[int] | None, num_goals: int, goal_seed: int) -> np.ndarray:
     """The goal states of a task: ``goals`` checked against the candidates, or ``num_goals`` chosen."""
     if goals is None:
-        return scene.choose_goals(_check_int("num_goals", num_goals), _check_int("goal_seed", goal_seed))
-    goals = np.asarray([_check_int("goal", g) for g in goals], dtype=np.int64)
-    if len(goals) == 0:
-        raise ValueError("goals must name at least one goal state")
-    bad = goals[~np.isin(goals, scene.goal_candidates)]
-    if len(bad):
-        raise ValueError(f"{scene.name}: state(s) {bad.tolist()} are not goal candidates; allowed are the "
-                         f"{len(scene.goal_candidates)} states in scene.goal_candidates (views with enough content)")
+        goals = scene.choose_goals(_check_int("num_goals", num_goals), _check_int("goal_seed", goal_seed))
+    else:
+        goals = np.asarray([_check_int("goal", g) for g in goals], dtype=np.int64)
+        if len(goals) == 0:
+            raise ValueError("goals must name at least one goal state")
+        bad = goals[~np.isin(goals, scene.goal_candidates)]
+        if len(bad):
+            raise ValueError(f"{scene.name}: state(s) {bad.tolist()} are not goal candidates; allowed are the "
+                             f"{len(scene.goal_candidates)} states in scene.goal_candidates (views with enough content)")
+    # an imported scene may have a goal no other state leads to: no episode could start
+    stuck = ~(scene.distances[:, goals] > 0).any(0)
+    if stuck.any():
+        raise ValueError(f"{scene.name}: goal(s) {goals[stuck].tolist()} cannot be reached from any other state")
     return goals
 
 
@@ -186,9 +191,6 @@ class BatchedNavigation:
         self._T = np.ascontiguousarray(scene.transitions)
         # a start must be able to reach its goal (imported scenes may have several components)
         self._can_start = scene.distances[:, self.goals] > 0  # (N, G) bool
-        stuck = ~self._can_start.any(0)
-        if stuck.any():
-            raise ValueError(f"{scene.name}: goal(s) {self.goals[stuck].tolist()} cannot be reached from any other state")
         self.goal_index = np.arange(self.num_envs) % len(self.goals)
         self.goal = self.goals[self.goal_index]
         self.state = np.zeros(self.num_envs, dtype=np.int64)

@@ -242,3 +242,14 @@ def test_not_hdf5_and_missing_file(tmp_path):
         load_ai2thor_dump(text)
     with pytest.raises(FileNotFoundError, match="nowhere.h5"):
         load_ai2thor_dump(tmp_path / "nowhere.h5")
+
+
+def test_goal_no_state_leads_to(tmp_path):
+    data = make_dump(RING)
+    data["graph"][data["graph"] == 5] = -1  # every way into state 5 is blocked
+    g = load_ai2thor_dump(write(tmp_path / "oneway.h5", data))
+    assert (g.distances[:, 5] < 0).sum() == g.num_states - 1
+    for make in (lambda: NavigationEnv(scene=g, goals=[5]), lambda: BatchedNavigation(g, [5, 6], 4),
+                 lambda: NavigationEnv(scene=g, goals=[6]).reset(options={"goal": 5})):
+        with pytest.raises(ValueError, match=r"goal\(s\) \[5\] cannot be reached from any other state"):
+            make()
