@@ -1,0 +1,198 @@
+"""matplotlib helpers in one style; each returns its ``Figure`` so chapters and exercises can reuse it.
+
+- :func:`learning_curves`: mean ± std bands in the paper's metric (episodes per 2000 frames);
+- :func:`top_down`: a room from above with goals, a start and episode paths;
+- :func:`view_gallery`: a grid of first-person views.
+
+Colours per agent are :data:`mgvn.viz.meshcat_scene.AGENT_COLORS`, the same as in 3D.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from ..scenes.spec import CELL
+from .meshcat_scene import AGENT_COLORS, GOAL_COLOR, _EXTRA_COLORS
+
+__all__ = ["STYLE", "style", "agent_color", "learning_curves", "top_down", "view_gallery"]
+
+STYLE = {
+    "figure.dpi": 100,
+    "savefig.dpi": 150,
+    "font.size": 10,
+    "axes.titlesize": 11,
+    "axes.labelsize": 10,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "legend.frameon": False,
+    "lines.linewidth": 1.8,
+}
+
+HEADING_MARKERS = ("^", ">", "v", "<")  # north, east, south, west
+
+
+@contextlib.contextmanager
+def style():
+    """The mgvn plot style, as a context (``rcParams`` restored afterwards)."""
+    import matplotlib.pyplot as plt
+
+    with plt.rc_context(STYLE):
+        yield
+
+
+def agent_color(name: str, index: int = 0):
+    """The colour of an agent named ``name`` ("random", "oracle", "a3c", ...), else one of a fixed cycle."""
+    key = name.lower().split()[0] if name else ""
+    for k, c in AGENT_COLORS.items():
+        if key.startswith(k):
+            return c
+    return _EXTRA_COLORS[index % len(_EXTRA_COLORS)]
+
+
+def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None,
+                    ylabel: str = "episodes per 2000 frames", xlabel: str = "training frames",
+                    title: str | None = None, references: Mapping[str, float] | None = None):
+    """Mean ± std over seeds of each curve.
+
+    ``curves``: ``label -> (frames (T,), values (S, T))`` with ``S`` seeds (a
+    ``(T,)`` ``values`` is one seed); ``references``: ``label -> y`` drawn as
+    dashed horizontal lines (e.g. the random walk and the oracle).
+    """
+    import matplotlib.pyplot as plt
+
+    with style():
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(6.4, 3.8))
+        else:
+            fig = ax.figure
+        for k, (label, (frames, values)) in enumerate(curves.items()):
+            frames = np.asarray(frames, dtype=float)
+            values = np.atleast_2d(np.asarray(values, dtype=float))
+            if values.shape[1] != len(frames):
+                raise ValueError(f"{label}: values have {values.shape[1]} points per seed, frames {len(frames)}")
+            mean, std = values.mean(0), values.std(0)
+            c = agent_color(label, k)
+            seeds = values.shape[0]
+            ax.plot(frames, mean, color=c, label=f"{label} ({seeds} seed{'s' if seeds != 1 else ''})")
+            if seeds > 1:
+                ax.fill_between(frames, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
+        for k, (label, y) in enumerate((references or {}).items()):
+            ax.axhline(y, color=agent_color(label, k + len(curves)), linestyle="--", linewidth=1.2, label=label)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(ylabel)
+        if title:
+            ax.set_title(title)
+        ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
+        ax.legend(loc="best", fontsize=9)
+        fig.tight_layout()
+    return fig
+
+
+def _furniture_patches(ax, spec):
+    import matplotlib.patches as mpatches
+
+    for f in spec.furniture:
+        for b in f.boxes:
+            ax.add_patch(mpatches.Rectangle((b.lo[0], b.lo[1]), b.hi[0] - b.lo[0], b.hi[1] - b.lo[1],
+                                            facecolor=b.color, edgecolor=(0, 0, 0, 0.25), linewidth=0.5,
+                                            zorder=1 + b.hi[2]))  # taller parts on top, as seen from above
+    for b in spec.decor:
+        ax.add_patch(mpatches.Rectangle((b.lo[0], b.lo[1]), max(b.hi[0] - b.lo[0], 0.06),
+                                        max(b.hi[1] - b.lo[1], 0.06), facecolor=b.color, zorder=4))
+
+
+def top_down(scene, paths: Mapping[str, Sequence[int]] | None = None, goals: Sequence[int] = (),
+             start: int | None = None, ax=None, title: str | None = None, values: np.ndarray | None = None,
+             cmap: str = "viridis", colorbar_label: str | None = None):
+    """The room from above (metres, north up) with ``goals``, ``start`` and ``paths`` (``label -> states``).
+
+    ``values`` ``(C,)``, one per free cell (``scene.cells[::4]``), colours the floor per cell.
+    """
+    import matplotlib.patches as mpatches
+    import matplotlib.pyplot as plt
+
+    spec = scene.spec
+    W, D = spec.width * CELL, spec.depth * CELL
+    with style():
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(1.1 + 0.62 * spec.width, 0.7 + 0.62 * spec.depth))
+        else:
+            fig = ax.figure
+        ax.add_patch(mpatches.Rectangle((0, 0), W, D, facecolor=spec.floor_color, edgecolor="0.25", linewidth=2,
+                                        zorder=0.1))
+        if values is not None:
+            cells = scene.cells[::4]
+            values = np.asarray(values, dtype=float)
+            if values.shape != (len(cells),):
+                raise ValueError(f"values must have shape ({len(cells)},), one per free cell")
+            grid = np.full((spec.depth, spec.width), np.nan)
+            grid[cells[:, 1], cells[:, 0]] = values
+            im = ax.imshow(grid, origin="lower", extent=(0, W, 0, D), cmap=cmap, zorder=0.5, alpha=0.9)
+            fig.colorbar(im, ax=ax, shrink=0.8, label=colorbar_label)
+        for x in np.arange(0, W + 1e-9, CELL):
+            ax.plot([x, x], [0, D], color="0.3", linewidth=0.3, alpha=0.5, zorder=0.6)
+        for y in np.arange(0, D + 1e-9, CELL):
+            ax.plot([0, W], [y, y], color="0.3", linewidth=0.3, alpha=0.5, zorder=0.6)
+        _furniture_patches(ax, spec)
+
+        def xy(states):
+            return (scene.cells[np.asarray(states)] + 0.5) * CELL
+
+        for k, (label, states) in enumerate((paths or {}).items()):
+            states = np.asarray(states)
+            p = xy(states) + (k - (len(paths) - 1) / 2) * 0.05  # side by side where paths overlap
+            c = agent_color(label, k)
+            ax.plot(p[:, 0], p[:, 1], color=c, linewidth=2, zorder=6, solid_capstyle="round",
+                    label=f"{label} ({len(states) - 1} steps)")
+            h = int(scene.headings[states[-1]])
+            ax.plot(p[-1, 0], p[-1, 1], marker=HEADING_MARKERS[h], color=c, markersize=9, zorder=7,
+                    markeredgecolor="white")
+        for g in goals:
+            (gx, gy), h = xy([g])[0], int(scene.headings[g])
+            ax.plot(gx, gy, marker="o", markersize=16, color=GOAL_COLOR, markeredgecolor="0.2", zorder=5)
+            ax.plot(gx, gy, marker=HEADING_MARKERS[h], markersize=7, color="0.15", zorder=5.5)
+        if start is not None:
+            (sx, sy), h = xy([start])[0], int(scene.headings[start])
+            ax.plot(sx, sy, marker=HEADING_MARKERS[h], markersize=10, color="0.1", markeredgecolor="white",
+                    zorder=8, label="start", linestyle="none")
+        ax.set_xlim(-0.1, W + 0.1)
+        ax.set_ylim(-0.1, D + 0.1)
+        ax.set_aspect("equal")
+        ax.grid(False)
+        ax.set_xlabel("x (m, east)")
+        ax.set_ylabel("y (m, north)")
+        ax.set_title(title or scene.name)
+        if paths or start is not None:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
+        fig.tight_layout()
+    return fig
+
+
+def view_gallery(images: np.ndarray | Sequence[np.ndarray], titles: Sequence[str] | None = None,
+                 ncols: int = 6, size: float = 1.9, suptitle: str | None = None):
+    """A grid of views ``(K, H, W, 3)``; e.g. ``view_gallery(scene.observations[states], titles)``."""
+    import matplotlib.pyplot as plt
+
+    images = list(images)
+    if not images:
+        raise ValueError("no images to show")
+    ncols = min(ncols, len(images))
+    nrows = -(-len(images) // ncols)
+    with style():
+        fig, axes = plt.subplots(nrows, ncols, figsize=(size * ncols, size * nrows + (0.3 if suptitle else 0)),
+                                 squeeze=False)
+        for k, ax in enumerate(axes.flat):
+            ax.set_axis_off()
+            if k < len(images):
+                ax.imshow(images[k])
+                if titles is not None:
+                    ax.set_title(titles[k], fontsize=8)
+        if suptitle:
+            fig.suptitle(suptitle)
+        fig.tight_layout()
+    return fig
