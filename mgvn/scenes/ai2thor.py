@@ -2,21 +2,20 @@
 
 A dump is an HDF5 file with one row per state:
 
-==========================  ====================  =============================================
-dataset                     shape, dtype          meaning
-==========================  ====================  =============================================
-``observation``             ``(N, H, W, 3) uint8``  first-person RGB view (300x400 in the dumps)
-``resnet_feature``          ``(N, ...)``           optional; read only to check ``N``
-``location``                ``(N, 2)`` float        (x, z) in metres on the 0.5 m grid
-``rotation``                ``(N,)`` float          heading in degrees, a multiple of 90
-``graph``                   ``(N, 4)`` int          next state per [MoveForward, RotateRight,
-                                                    RotateLeft, MoveBackward]; -1 = blocked
-``shortest_path_distance``  ``(N, N)``              steps between states; -1 or 1000 = unreachable
-==========================  ====================  =============================================
+- ``observation``: ``(N, H, W, 3) uint8`` first-person RGB views (300x400 in the dumps);
+- ``resnet_feature``: ``(N, ...)``, optional; read only to check ``N``;
+- ``location``: ``(N, 2)`` (x, z) in metres on the 0.5 m grid;
+- ``rotation``: ``(N,)`` heading in degrees, a multiple of 90 (clockwise, 0 = +z);
+- ``graph``: ``(N, 4) int`` next state per [MoveForward, RotateRight, RotateLeft,
+  MoveBackward], -1 where blocked;
+- ``shortest_path_distance``: ``(N, N)`` steps between states, -1 or 1000 where unreachable.
 
 Mapped onto the paper's world: views area-averaged to 84x84; our actions
 [MoveForward, RotateLeft, RotateRight] are the dump's columns [0, 2, 1] (the
 paper has no MoveBackward), a blocked move (-1) leaves the pose unchanged.
+Poses: cell ``(i, j)`` = (x, z) / 0.5 m, shifted to start at 0 (AI2-THOR's +z is
+our north, +x our east), heading = rotation / 90 mod 4 (0 = north, clockwise, as
+on generated scenes).
 """
 
 from __future__ import annotations
