@@ -1,0 +1,618 @@
+"""Goal-conditioned A3C with InvDM and MgCl: one trainer, four methods (SPEC §2, §4, §5).
+
+Reading order: config, returns and losses (Eq. 1-5), the shared optimizer, one
+actor-learner (rollout, then update), the two ways to run learners
+(synchronous in-process, or asynchronous processes with Hogwild updates), and
+the greedy policy for evaluation.
+
+Implementation details, each marked in the code:
+
+1. Each actor-learner steps ``envs_per_worker`` environments of one scene at
+   once; ``envs_per_worker=1`` is the paper's A3C thread. Every environment
+   cycles through all goals (Sec. V).
+2. A rollout is ``t_max`` steps of every environment; the n-step return
+   restarts at an episode boundary inside it (Eq. 1).
+3. Goal features are encoded once per rollout for the whole goal set instead
+   of once per step and environment (exact: the weights do not change within a
+   rollout).
+4. The LSTM state is carried across rollouts and zeroed where an episode begins.
+5. RMSProp statistics are shared by all learners (Hogwild, as in A3C).
+6. Workers each run ``threads_per_worker`` torch threads so they never
+   oversubscribe the cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import queue as queue_mod
+import time
+import traceback
+import warnings
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.multiprocessing as mp
+import torch.nn.functional as F
+
+from .envs import BatchedNavigation, resolve_goals
+from .invdm import invdm_batch, invdm_loss
+from .mgcl import relabel_for_goals
+from .nets import MultigoalNet
+from .scenes.graph import SceneGraph, load_scene
+from .scenes.spec import CATEGORIES
+
+METHODS = {  # name -> (InvDM, MgCl); Fig. 6's four configurations
+    "a3c": (False, False),
+    "invdm": (True, False),
+    "mgcl": (False, True),
+    "invdm+mgcl": (True, True),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class A3CConfig:
+    """Everything that defines a training run."""
+
+    scene: str = "Bathroom"
+    """Scene category (Bathroom, Bedroom, LivingRoom, Kitchen)."""
+    scene_seed: int = 0
+    """Which generated room of the category."""
+    num_goals: int = 2
+    """Goals chosen spread over the room (Fig. 6 uses 2 and 4)."""
+    goal_seed: int = 0
+    goals: tuple[int, ...] | None = None
+    """Explicit goal states (overrides ``num_goals``)."""
+    method: str = "a3c"
+    """One of ``a3c``, ``invdm``, ``mgcl``, ``invdm+mgcl``."""
+    total_frames: int = 100_000
+    """Frames over all environments of all workers."""
+    num_workers: int = 2
+    """Actor-learner processes; 1 runs in-process, synchronous and bit-reproducible."""
+    envs_per_worker: int = 8
+    """Environments each learner steps at once (1 = the paper's A3C thread)."""
+    t_max: int = 5  # paper Sec. V
+    gamma: float = 0.99  # paper Sec. V
+    ent_coef: float = 0.01  # beta, paper Sec. V
+    value_coef: float = 0.5  # not given in the paper; the A3C default
+    invdm_coef: float = 1.0  # weight of Eq. 5 when InvDM is on; not given in the paper
+    lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (SPEC §2)
+    rmsprop_alpha: float = 0.99  # paper Sec. V
+    # DEVIATION: the paper's "exploration rate 0.1" read as RMSProp's epsilon (SPEC §2) damps
+    # every step to about lr * g / 0.1 with PyTorch's RMSProp; with lr 7e-4 that learns nothing
+    # in our budgets (book chapter 2 measures it). We use 1e-5 with gradient clipping 0.5.
+    rmsprop_eps: float = 1e-5
+    eps_inside_sqrt: bool = False
+    """TensorFlow's RMSProp adds epsilon inside the square root; PyTorch's outside."""
+    max_grad_norm: float = 0.5
+    seed: int = 0
+    threads_per_worker: int = 0
+    """torch threads in each learner; 0 = cores // num_workers."""
+    checkpoint_every: int = 50_000
+    """Frames between checkpoints."""
+    max_episode_steps: int = 5000
+
+    @property
+    def use_invdm(self) -> bool:
+        return METHODS[self.method][0]
+
+    @property
+    def use_mgcl(self) -> bool:
+        return METHODS[self.method][1]
+
+    @property
+    def frames_per_rollout(self) -> int:
+        return self.envs_per_worker * self.t_max
+
+    def validate(self) -> None:
+        """Refuse a configuration that cannot work, before any process starts."""
+        problems = []
+        if self.scene not in CATEGORIES:
+            problems.append(f"unknown scene {self.scene!r} (choose one of {', '.join(CATEGORIES)})")
+        if self.method not in METHODS:
+            problems.append(f"unknown method {self.method!r} (choose one of {', '.join(METHODS)})")
+        for name in ("lr", "rmsprop_eps", "gamma", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("t_max", "num_workers", "envs_per_worker", "total_frames", "checkpoint_every", "num_goals"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                problems.append(f"{name} must be a positive integer, got {v!r}")
+        if not 0 < self.gamma <= 1:
+            problems.append(f"gamma must be in (0, 1], got {self.gamma}")
+        if not 0 < self.rmsprop_alpha < 1:
+            problems.append(f"rmsprop_alpha must be in (0, 1), got {self.rmsprop_alpha}")
+        for name in ("ent_coef", "value_coef", "invdm_coef"):
+            if getattr(self, name) < 0:
+                problems.append(f"{name} must be non-negative, got {getattr(self, name)}")
+        if problems:
+            raise ValueError("invalid A3CConfig: " + "; ".join(problems))
+
+
+# ------------------------------------------------------------------ returns and losses
+
+def n_step_returns(rewards: torch.Tensor, dones: torch.Tensor, bootstrap: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Eq. 1: ``R_t = r_t + gamma * R_{t+1}``, with ``R_T = V(s_T, g)`` and 0 past an episode end.
+
+    ``rewards, dones: (T, B)``, ``bootstrap: (B,)`` -> ``(T, B)``.
+    """
+    T = rewards.shape[0]
+    R = bootstrap
+    out = torch.empty_like(rewards)
+    for t in reversed(range(T)):
+        R = rewards[t] + gamma * R * (1.0 - dones[t].float())
+        out[t] = R
+    return out
+
+
+def a3c_losses(logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor, returns: torch.Tensor):
+    """Eq. 2-4 summed over samples: ``(policy_loss, value_loss, entropy)``.
+
+    ``policy_loss = -sum log pi(a|s,g) (R - V)`` (advantage not differentiated),
+    ``value_loss = sum (R - V)^2``, ``entropy = sum H(pi(.|s,g))``. Shapes: ``logits (..., 3)``,
+    the others ``(...)``.
+    """
+    logp = F.log_softmax(logits, dim=-1)
+    logp_a = logp.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    advantage = returns - values
+    policy_loss = -(logp_a * advantage.detach()).sum()
+    value_loss = advantage.pow(2).sum()
+    entropy = -(logp.exp() * logp).sum()
+    return policy_loss, value_loss, entropy
+
+
+# ------------------------------------------------------------------ shared optimizer
+
+class SharedRMSprop:
+    """RMSProp whose statistics live in shared memory, stepped by every learner (Hogwild).
+
+    ``v <- alpha v + (1 - alpha) g^2``; ``theta <- theta - lr g / (sqrt(v) + eps)``
+    (PyTorch) or ``/ sqrt(v + eps)`` (TensorFlow, ``eps_inside_sqrt``).
+    """
+
+    def __init__(self, params: Sequence[torch.Tensor], square_avg: Sequence[torch.Tensor], lr: float,
+                 alpha: float, eps: float, eps_inside_sqrt: bool = False):
+        self.params = list(params)
+        self.square_avg = list(square_avg)
+        self.lr, self.alpha, self.eps, self.inside = lr, alpha, eps, eps_inside_sqrt
+
+    @staticmethod
+    def make_state(params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+        return [torch.zeros_like(p).share_memory_() for p in params]
+
+    @torch.no_grad()
+    def step(self, grads: Sequence[torch.Tensor]) -> None:
+        for p, v, g in zip(self.params, self.square_avg, grads):
+            if g is None:  # a part the method does not train (the InvDM head without InvDM)
+                continue
+            v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)
+            denom = (v + self.eps).sqrt_() if self.inside else v.sqrt().add_(self.eps)
+            p.addcdiv_(g, denom, value=-self.lr)
+
+
+# ------------------------------------------------------------------ one actor-learner
+
+def observation_tensor(scene: SceneGraph) -> torch.Tensor:
+    """``(N, 84, 84, 3) uint8`` view of the scene's observation table, without a copy.
+
+    The table is read-only; torch warns about wrapping read-only arrays, and
+    nothing here ever writes to it.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(np.ascontiguousarray(scene.observations))
+
+
+def _scene_tables(scene: SceneGraph) -> dict:
+    """What a learner needs of a scene besides the observations (small, picklable)."""
+    return {"name": scene.name, "transitions": np.asarray(scene.transitions), "distances": np.asarray(scene.distances),
+            "cells": np.asarray(scene.cells), "headings": np.asarray(scene.headings),
+            "goal_candidates": np.asarray(scene.goal_candidates)}
+
+
+def _scene_from_tables(tables: dict, observations: np.ndarray) -> SceneGraph:
+    return SceneGraph(tables["name"], observations, tables["transitions"], tables["distances"], tables["cells"],
+                      tables["headings"], tables["goal_candidates"])
+
+
+class Learner:
+    """One actor-learner: its environments, its local copy of the network, its memory."""
+
+    def __init__(self, cfg: A3CConfig, rank: int, scene: SceneGraph, obs_table: torch.Tensor,
+                 goals: np.ndarray, shared_net: MultigoalNet, optimizer: SharedRMSprop):
+        self.cfg, self.rank = cfg, rank
+        seed = cfg.seed + 10_000 * rank  # STYLE: one seed in, seed + 10_000 * worker_id per worker
+        self.scene, self.obs_table = scene, obs_table  # (N, 84, 84, 3) uint8, shared
+        self.goals = goals
+        self.env = BatchedNavigation(scene, goals, cfg.envs_per_worker, seed=seed, max_episode_steps=cfg.max_episode_steps)
+        self.T = torch.from_numpy(np.asarray(scene.transitions, dtype=np.int64))
+        self.shared_net, self.optimizer = shared_net, optimizer
+        torch.manual_seed(seed)
+        self.net = MultigoalNet()
+        self.gen = torch.Generator().manual_seed(seed)
+        B = cfg.envs_per_worker
+        self.lstm_state = self.net.initial_state(B)
+        self.reset_mask = torch.ones(B, dtype=torch.bool)  # episodes that begin at the next step
+        self.goal_slot = {int(g): k for k, g in enumerate(goals)}
+        self.goal_images = obs_table[torch.as_tensor(goals)]
+        self.prev_f = None  # features of the last view of the previous rollout (for InvDM)
+        self.prev_action = torch.zeros(B, dtype=torch.long)
+        self.prev_done = torch.ones(B, dtype=torch.bool)
+
+    # -- state for bit-identical resume of the synchronous mode
+    def state_dict(self) -> dict:
+        e = self.env
+        return {"env_state": torch.from_numpy(e.state.copy()), "env_goal_index": torch.from_numpy(e.goal_index.copy()),
+                "env_steps": torch.from_numpy(e.steps.copy()), "env_rng": json.dumps(e.rng.bit_generator.state),
+                "gen": self.gen.get_state(), "h": self.lstm_state[0], "c": self.lstm_state[1],
+                "reset_mask": self.reset_mask, "prev_f": self.prev_f if self.prev_f is not None else torch.zeros(0),
+                "prev_action": self.prev_action, "prev_done": self.prev_done}
+
+    def load_state_dict(self, d: dict) -> None:
+        e = self.env
+        e.state[:] = d["env_state"].numpy()
+        e.goal_index[:] = d["env_goal_index"].numpy()
+        e.goal = e.goals[e.goal_index]
+        e.steps[:] = d["env_steps"].numpy()
+        e.rng.bit_generator.state = json.loads(d["env_rng"])
+        self.gen.set_state(d["gen"])
+        self.lstm_state = (d["h"], d["c"])
+        self.reset_mask = d["reset_mask"]
+        self.prev_f = d["prev_f"] if d["prev_f"].numel() else None
+        self.prev_action, self.prev_done = d["prev_action"], d["prev_done"]
+
+    def rollout_and_update(self) -> dict:
+        """Algorithm 1 for one rollout of every environment; returns its statistics."""
+        cfg, net, env = self.cfg, self.net, self.env
+        net.load_state_dict(self.shared_net.state_dict())  # synchronise theta' = theta
+        B, Tm = cfg.envs_per_worker, cfg.t_max
+        h, c = (x.detach() for x in self.lstm_state)
+        f_goals = net.encoder(self.goal_images)  # (G, 256): detail 3, once per rollout
+        feats, h_s_all, logits_all, values_all = [], [], [], []
+        actions = torch.empty(Tm, B, dtype=torch.long)
+        rewards = torch.empty(Tm, B)
+        dones = torch.empty(Tm, B, dtype=torch.bool)
+        states = np.empty((Tm, B), dtype=np.int64)
+        next_states = np.empty((Tm, B), dtype=np.int64)
+        goals = np.empty((Tm, B), dtype=np.int64)
+        terminated_count, lengths = 0, []
+        for t in range(Tm):
+            s = env.state.copy()
+            obs = self.obs_table[torch.from_numpy(s)]
+            f_s = net.encoder(obs)
+            h, c = net.recur(f_s, (h, c), self.reset_mask)  # detail 4
+            slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
+            logits, value = net.heads(net.h_a(f_s, f_goals[slot]), h)
+            a = torch.multinomial(F.softmax(logits.detach(), -1), 1, generator=self.gen).squeeze(-1)
+            states[t], goals[t] = s, env.goal
+            next_states[t] = self.T[torch.from_numpy(s), a].numpy()  # the state reached, before any reset
+            ep_steps = env.steps + 1
+            r = env.step(a.numpy())
+            done = r.terminated | r.truncated
+            terminated_count += int(r.terminated.sum())
+            lengths.extend(ep_steps[r.terminated].tolist())
+            feats.append(f_s), h_s_all.append(h), logits_all.append(logits), values_all.append(value)
+            actions[t], rewards[t] = a, torch.from_numpy(r.reward)
+            dones[t] = torch.from_numpy(done)
+            self.reset_mask = dones[t].clone()
+        with torch.no_grad():  # bootstrap V(s_T, g_T) (Eq. 1); zeroed below where the episode ended
+            f_T = net.encoder(self.obs_table[torch.from_numpy(env.state)])
+            h_T, _ = net.recur(f_T, (h, c), self.reset_mask)
+            slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
+            _, v_T = net.heads(net.h_a(f_T, f_goals[slot]), h_T)
+        self.lstm_state = (h.detach(), c.detach())
+        returns = n_step_returns(rewards, dones, v_T, cfg.gamma)  # detail 2
+        L, V = torch.stack(logits_all), torch.stack(values_all)
+        policy_loss, value_loss, entropy = a3c_losses(L, V, actions, returns)
+        n_samples = Tm * B
+        stats = {"frames": n_samples, "episodes": terminated_count, "episode_lengths": lengths}
+        # MgCl: extra rollouts for the other goals passed on the way (Algorithm 1)
+        relabelled = 0
+        if cfg.use_mgcl and len(self.goals) > 1:
+            F_s, H_s = torch.stack(feats), torch.stack(h_s_all)
+            for b in range(B):
+                for rl in relabel_for_goals(next_states[:, b], goals[:, b], dones[:, b].numpy(), self.goals, cfg.gamma):
+                    idx = torch.from_numpy(rl.steps)
+                    fg = f_goals[self.goal_slot[rl.goal]].expand(len(idx), -1)
+                    lg, v = net.heads(net.h_a(F_s[idx, b], fg), H_s[idx, b])
+                    pl, vl, en = a3c_losses(lg, v, actions[idx, b], torch.from_numpy(rl.returns))
+                    policy_loss, value_loss, entropy = policy_loss + pl, value_loss + vl, entropy + en
+                    relabelled += len(idx)
+        stats["relabelled"] = relabelled
+        loss = (policy_loss + cfg.value_coef * value_loss - cfg.ent_coef * entropy) / n_samples
+        # InvDM (Eq. 5): pairs (x_{t-1}, x_t) labelled a_{t-1}; row 0 pairs with the previous rollout
+        F_all = torch.stack(feats)  # (T, B, 256)
+        before, after, labels, valid = invdm_batch(F_all, actions, dones, self.prev_f, self.prev_action, self.prev_done)
+        if cfg.use_invdm:
+            il, acc, n_pairs = invdm_loss(net.invdm_logits(before, after), labels, valid)
+            loss = loss + cfg.invdm_coef * il
+            stats.update(invdm_loss=float(il.detach()), invdm_acc=acc, invdm_pairs=n_pairs)
+        self.prev_f, self.prev_action, self.prev_done = F_all[-1].detach(), actions[-1].clone(), dones[-1].clone()
+        net.zero_grad(set_to_none=False)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+        self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
+        stats.update(loss=float(loss.detach()), policy_loss=float(policy_loss.detach()) / n_samples,
+                     value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples,
+                     grad_norm=float(grad_norm))
+        return stats
+
+
+# ------------------------------------------------------------------ running learners
+
+@dataclasses.dataclass
+class TrainResult:
+    """A finished (or resumed-and-finished) run."""
+
+    config: A3CConfig
+    net: MultigoalNet
+    goals: np.ndarray
+    curve: np.ndarray  # (n,) episodes finished in each 2000-frame window
+    frames: int
+    wall_time: float
+    stats: dict
+
+    @property
+    def curve_frames(self) -> np.ndarray:
+        return np.arange(1, len(self.curve) + 1) * 2000
+
+
+class _Progress:
+    """Frames, frames/s and the latest episodes per 2000 frames, in notebooks and terminals."""
+
+    def __init__(self, total: int, start: int, enabled: bool, desc: str):
+        self.bar = None
+        if enabled:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, initial=start, unit="frame", unit_scale=True, desc=desc, smoothing=0.1)
+
+    def update(self, n: int, curve: list[int]) -> None:
+        if self.bar is not None:
+            self.bar.update(n)
+            if len(curve) > 1:
+                self.bar.set_postfix_str(f"ep/2000f {curve[-2]}", refresh=False)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _threads(cfg: A3CConfig) -> int:
+    if cfg.threads_per_worker > 0:
+        return cfg.threads_per_worker
+    return max(1, (os.cpu_count() or 1) // cfg.num_workers)
+
+
+def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None) -> None:
+    payload = {"model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
+               "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
+               "learner": learner_state or {}}
+    tmp = path.with_suffix(".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)  # atomic: a run killed while saving keeps its previous checkpoint
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """A checkpoint's contents (``weights_only=True``: no code is unpickled)."""
+    return torch.load(path, weights_only=True)
+
+
+def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
+    cfg.validate()
+    scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
+    if cfg.goals is None and cfg.num_goals > len(scene.goal_candidates):
+        raise ValueError(f"num_goals={cfg.num_goals} exceeds the {len(scene.goal_candidates)} goal candidates of {scene.name}")
+    goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
+    return scene, goals
+
+
+def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
+          scene: SceneGraph | None = None) -> TrainResult:
+    """Train ``cfg.method`` on ``cfg.scene``; resume from ``checkpoint`` if it exists.
+
+    With ``cfg.num_workers == 1`` the learner runs in this process and the run
+    is bit-reproducible for a fixed seed (also across a resume). With more,
+    workers are separate processes updating one shared model asynchronously
+    (A3C; not bit-reproducible).
+    """
+    scene, goals = _prepare(cfg, scene)
+    torch.manual_seed(cfg.seed)
+    net = MultigoalNet()
+    square_avg = SharedRMSprop.make_state(list(net.parameters()))
+    frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
+    ckpt = Path(checkpoint) if checkpoint else None
+    if ckpt is not None and ckpt.exists():
+        d = load_checkpoint(ckpt)
+        saved = json.loads(d["config"])
+        mine = dataclasses.asdict(cfg)
+        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every") and json.dumps(mine[k]) != json.dumps(saved.get(k))}
+        if diff:
+            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
+        net.load_state_dict(d["model"])
+        for v, s in zip(square_avg, d["square_avg"]):
+            v.copy_(s)
+        frames, curve, stats = d["frames"], list(d["curve"]), json.loads(d["stats"])
+        learner_state = d["learner"] or None
+    if ckpt is not None:
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+    net.share_memory()
+    obs_table = observation_tensor(scene)
+    start_time = time.time()
+    bar = _Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
+    try:
+        if cfg.num_workers == 1:
+            frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar)
+        else:
+            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar)
+    finally:
+        bar.close()
+    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, time.time() - start_time, stats)
+
+
+def _record(curve: list[int], frames_after: int, episodes: int) -> None:
+    """Add ``episodes`` to the 2000-frame window holding frame ``frames_after``."""
+    k = (frames_after - 1) // 2000
+    while len(curve) <= k:
+        curve.append(0)
+    curve[k] += episodes
+
+
+def _accumulate(stats: dict, s: dict) -> None:
+    stats["relabelled"] = stats.get("relabelled", 0) + s["relabelled"]
+    stats["episodes"] = stats.get("episodes", 0) + s["episodes"]
+    if "invdm_acc" in s and not math.isnan(s["invdm_acc"]):
+        stats["invdm_acc"] = 0.98 * stats.get("invdm_acc", s["invdm_acc"]) + 0.02 * s["invdm_acc"]
+    for k in ("loss", "entropy", "value_loss"):
+        stats[k] = s[k]
+
+
+def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar) -> int:
+    torch.set_num_threads(_threads(cfg))
+    opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
+    learner = Learner(cfg, 0, scene, obs_table, goals, net, opt)
+    if learner_state:
+        learner.load_state_dict(learner_state)
+    next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    while frames < cfg.total_frames:
+        s = learner.rollout_and_update()
+        frames += s["frames"]
+        _record(curve, frames, s["episodes"])
+        _accumulate(stats, s)
+        bar.update(s["frames"], curve)
+        if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
+            _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict())
+            next_ckpt += cfg.checkpoint_every
+    return frames
+
+
+def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q):
+    """Entry point of an asynchronous actor-learner process."""
+    try:
+        torch.set_num_threads(_threads(cfg))
+        scene = _scene_from_tables(tables, obs_table.numpy())  # observations stay in shared memory
+        opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps,
+                            cfg.eps_inside_sqrt)
+        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt)
+        batch = []
+        while not stop.is_set():
+            with counter.get_lock():
+                if counter.value >= cfg.total_frames:
+                    break
+            s = learner.rollout_and_update()
+            with counter.get_lock():
+                counter.value += s["frames"]
+                s["frames_after"] = counter.value
+            batch.append(s)
+            if len(batch) >= 8:
+                q.put(("stats", rank, batch))
+                batch = []
+        if batch:
+            q.put(("stats", rank, batch))
+        q.put(("done", rank, None))
+    except BaseException:  # reported to the parent, which stops the run with this error
+        q.put(("error", rank, traceback.format_exc()))
+
+
+def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar) -> int:
+    ctx = mp.get_context("spawn")
+    obs_table.share_memory_()
+    counter = ctx.Value("q", frames)
+    stop = ctx.Event()
+    q = ctx.Queue()
+    tables = _scene_tables(scene)
+    procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q),
+                         daemon=True) for r in range(cfg.num_workers)]
+    for p in procs:
+        p.start()
+    finished = set()
+    next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    try:
+        while len(finished) < len(procs):
+            try:
+                kind, rank, payload = q.get(timeout=1.0)
+            except queue_mod.Empty:
+                for r, p in enumerate(procs):
+                    if r not in finished and p.exitcode is not None:
+                        raise RuntimeError(f"A3C worker {r} died with exit code {p.exitcode} and no report")
+                continue
+            if kind == "error":
+                raise RuntimeError(f"A3C worker {rank} failed:\n{payload}")
+            if kind == "done":
+                finished.add(rank)
+                continue
+            for s in payload:
+                _record(curve, s["frames_after"], s["episodes"])
+                _accumulate(stats, s)
+                bar.update(s["frames"], curve)
+                frames = max(frames, s["frames_after"])
+            if ckpt is not None and frames >= next_ckpt:
+                _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg)
+                next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    finally:
+        stop.set()
+        for p in procs:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.terminate()
+                p.join()
+    if ckpt is not None:
+        _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg)
+    return frames
+
+
+# ------------------------------------------------------------------ the trained policy
+
+class NetworkPolicy:
+    """A trained network as a policy (see :mod:`mgvn.evaluation`): greedy or sampling.
+
+    Goal features are encoded once per goal and cached (exact: no gradients while acting).
+    """
+
+    def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True):
+        self.net, self.scene, self.greedy = net.eval(), scene, greedy
+        self.obs = observation_tensor(scene)
+        self._goal_cache: dict[int, torch.Tensor] = {}
+        self.lstm_state = None
+        self._reset = None
+
+    def _goal_features(self, goals: np.ndarray) -> torch.Tensor:
+        missing = [int(g) for g in np.unique(goals) if int(g) not in self._goal_cache]
+        if missing:
+            f = self.net.encoder(self.obs[torch.tensor(missing)])
+            for g, fg in zip(missing, f):
+                self._goal_cache[g] = fg
+        return torch.stack([self._goal_cache[int(g)] for g in goals])
+
+    def reset(self, mask: np.ndarray) -> None:
+        mask = torch.as_tensor(np.asarray(mask, dtype=bool))
+        if self.lstm_state is None or len(self.lstm_state[0]) != len(mask):
+            self.lstm_state = self.net.initial_state(len(mask))
+            self._reset = torch.ones(len(mask), dtype=torch.bool)
+        else:
+            self._reset = self._reset | mask
+
+    @torch.no_grad()
+    def _forward(self, states, goals):
+        if self.lstm_state is None or len(self.lstm_state[0]) != len(states):
+            self.reset(np.ones(len(states), dtype=bool))
+        f_s = self.net.encoder(self.obs[torch.as_tensor(np.asarray(states))])
+        self.lstm_state = self.net.recur(f_s, self.lstm_state, self._reset)
+        self._reset = torch.zeros(len(states), dtype=torch.bool)
+        logits, _ = self.net.heads(self.net.h_a(f_s, self._goal_features(np.asarray(goals))), self.lstm_state[0])
+        return logits
+
+    def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
+        logits = self._forward(states, goals)
+        if self.greedy:
+            return logits.argmax(-1).numpy()
+        p = F.softmax(logits, -1).numpy().astype(np.float64)
+        return np.array([rng.choice(3, p=pi / pi.sum()) for pi in p])
+
+    def action_probs(self, states, goals) -> np.ndarray:
+        """``(B, 3)`` action probabilities at the next step (advances the LSTM like ``act``)."""
+        return F.softmax(self._forward(states, goals), -1).numpy()

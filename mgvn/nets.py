@@ -1,0 +1,101 @@
+"""The multigoal actor-critic network of Fig. 2 (SPEC §3).
+
+======================  =====================================================  ==================
+name                    layer                                                  output
+======================  =====================================================  ==================
+``encoder``             conv 8x8/4, 16 maps, ReLU; conv 4x4/2, 32, ReLU;        ``f_s``, ``f_g``: 256
+                        FC 256, ReLU (shared by state and goal: siamese)
+``fc_a``                FC 256, ReLU on concat(f_s, f_g)                        ``h_a``: 256
+``action_predictor``    FC 64, ReLU, FC 3 (softmax): the InvDM head g_a         logits over a_{t-1}
+``lstm``                LSTM 256 on f_s alone                                   ``h_s``: 256
+``policy``, ``value``   linear on concat(h_a, h_s)                              3 logits, 1
+======================  =====================================================  ==================
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+NUM_ACTIONS = 3
+
+
+class Encoder(nn.Module):
+    """Siamese visual encoder: ``(B, 84, 84, 3) uint8`` (HWC, as the environment gives) ``-> (B, 256)``."""
+
+    def __init__(self, feature_dim: int = 256):
+        super().__init__()
+        self.conv1 = nn.Conv2d(3, 16, kernel_size=8, stride=4)
+        self.conv2 = nn.Conv2d(16, 32, kernel_size=4, stride=2)
+        self.fc = nn.Linear(32 * 9 * 9, feature_dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = images.permute(0, 3, 1, 2).float() * (1.0 / 255.0)
+        x = F.relu(self.conv1(x))
+        x = F.relu(self.conv2(x))
+        return F.relu(self.fc(x.flatten(1)))
+
+
+class MultigoalNet(nn.Module):
+    """Fig. 2. Call the parts separately so that acting, MgCl and InvDM reuse features."""
+
+    def __init__(self, feature_dim: int = 256, hidden: int = 256):
+        super().__init__()
+        self.encoder = Encoder(feature_dim)
+        self.fc_a = nn.Linear(2 * feature_dim, hidden)
+        self.action_predictor = nn.Sequential(nn.Linear(hidden, 64), nn.ReLU(), nn.Linear(64, NUM_ACTIONS))
+        self.lstm = nn.LSTMCell(feature_dim, hidden)
+        self.policy = nn.Linear(2 * hidden, NUM_ACTIONS)
+        self.value = nn.Linear(2 * hidden, 1)
+        self.hidden = hidden
+
+    def initial_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        z = torch.zeros(batch, self.hidden)
+        return z, z.clone()
+
+    def h_a(self, f_s: torch.Tensor, f_g: torch.Tensor) -> torch.Tensor:
+        """``h_a(f_s, f_g)``: the goal-dependent ("special") pathway, ``(B, 256)``."""
+        return F.relu(self.fc_a(torch.cat([f_s, f_g], dim=-1)))
+
+    def recur(self, f_s: torch.Tensor, lstm_state, reset: torch.Tensor | None = None):
+        """One LSTM step on ``f_s``; ``reset: (B,) bool`` zeroes the state where an episode begins."""
+        h, c = lstm_state
+        if reset is not None:
+            keep = (~reset).float().unsqueeze(-1)
+            h, c = h * keep, c * keep
+        return self.lstm(f_s, (h, c))
+
+    def heads(self, h_a: torch.Tensor, h_s: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Policy logits ``(..., 3)`` and value ``(...)`` from ``concat(h_a, h_s)``."""
+        z = torch.cat([h_a, h_s], dim=-1)
+        return self.policy(z), self.value(z).squeeze(-1)
+
+    def invdm_logits(self, f_prev: torch.Tensor, f_next: torch.Tensor) -> torch.Tensor:
+        """InvDM (Eq. 5, SPEC §4): logits of the action that turned view ``x_{t-1}`` into ``x_t``.
+
+        The pair takes the places of (state, goal) in the shared ``h_a`` layer.
+        """
+        return self.action_predictor(self.h_a(f_prev, f_next))
+
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor, lstm_state, reset=None):
+        """Full step: ``obs, goal: (B, 84, 84, 3) uint8`` -> logits, value, new lstm_state."""
+        f_s, f_g = self.encoder(obs), self.encoder(goal)
+        h_s, c_s = self.recur(f_s, lstm_state, reset)
+        logits, value = self.heads(self.h_a(f_s, f_g), h_s)
+        return logits, value, (h_s, c_s)
+
+
+def count_flops_per_frame(net: MultigoalNet, num_goal_encodings: float = 0.0) -> int:
+    """Multiply-adds of one acting step (one state encoding, LSTM, heads), times 2 for FLOPs.
+
+    ``num_goal_encodings`` adds that many goal encodings per frame (0 when goal
+    features are cached per rollout).
+    """
+    conv1 = 20 * 20 * 16 * (3 * 8 * 8)
+    conv2 = 9 * 9 * 32 * (16 * 4 * 4)
+    fc = 32 * 9 * 9 * 256
+    enc = conv1 + conv2 + fc
+    h = net.hidden
+    rest = 2 * 256 * h + 4 * h * (256 + h) + 2 * h * (NUM_ACTIONS + 1)
+    return int(2 * (enc * (1 + num_goal_encodings) + rest))
