@@ -106,7 +106,8 @@ def provenance() -> dict:
             "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "python": platform.python_version(), "numpy": np.__version__, "gymnasium": gym.__version__,
             "mgvn": mgvn.__version__, "machine": {"platform": platform.platform(), "cpu": cpu,
-                                                  "cpu_count": os.cpu_count()}}
+                                                  "cpu_count": os.cpu_count(),
+                                                  "load_average_1min": os.getloadavg()[0]}}
 
 
 def main(argv=None) -> dict:
