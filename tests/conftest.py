@@ -28,3 +28,7 @@ def bathroom(scene):
 def any_scene(request, scene):
     """Each of the four categories' seed-0 room in turn."""
     return scene(request.param, 0)
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "book: builds the whole book at MGVN_BUDGET=smoke (slow)")
