@@ -47,3 +47,7 @@ sphinx:
     nb_merge_streams: true
     nb_render_markdown_format: myst  # tables printed by cells render as tables
     html_show_sourcelink: false
+    # ipywidgets 8 calls MathJax 2's MathJax.Hub.Queue, which MathJax 3 lacks: without this
+    # shim (written into _vendor by scripts/vendor_js.sh) no widget renders on a page with maths
+    html_js_files:
+      - ipywidgets-mathjax3-shim.js
