@@ -54,6 +54,31 @@ if fetch mathjax "$MATHJAX" mathjax; then
   echo "$MATHJAX" > "$vendor/.mathjax.version"
 fi
 
-for f in html-manager/embed-amd.js requirejs/require.min.js mathjax/tex-mml-chtml.js; do
+# ipywidgets 8 typesets widget labels with MathJax 2's API (MathJax.Hub.Queue) whenever
+# window.MathJax exists; under MathJax 3 that throws and no widget renders. This shim
+# gives MathJax 3 a Hub.Queue that typesets through typesetPromise. book/_config.yml
+# loads it on every page (html_js_files).
+cat > "$vendor/ipywidgets-mathjax3-shim.js.tmp" <<'JS'
+(function () {
+  function shim() {
+    var mj = window.MathJax;
+    if (mj === undefined || mj.Hub !== undefined) return;
+    mj.Hub = {
+      Queue: function (job) {  // job: ["Typeset", MathJax.Hub, element]
+        var el = job && job[2];
+        if (window.MathJax && window.MathJax.typesetPromise) {
+          window.MathJax.typesetPromise(el ? [el] : undefined).catch(function () {});
+        }
+      }
+    };
+  }
+  shim();  // MathJax 3 replaces a configuration object with its own when it loads: shim again after
+  document.addEventListener("DOMContentLoaded", shim);
+  window.addEventListener("load", shim);
+})();
+JS
+mv "$vendor/ipywidgets-mathjax3-shim.js.tmp" "$vendor/ipywidgets-mathjax3-shim.js"
+
+for f in ipywidgets-mathjax3-shim.js html-manager/embed-amd.js requirejs/require.min.js mathjax/tex-mml-chtml.js; do
   [[ -s "$vendor/$f" ]] || { echo "vendor_js: $vendor/$f is missing" >&2; exit 1; }
 done

@@ -195,7 +195,7 @@ def _bars_html(ep: Episode, t: int, color) -> str:
         table = f'<div style="margin-top:6px">action probabilities</div><table style="border-collapse:collapse">{"".join(rows)}</table>'
     else:
         table = '<div style="margin-top:6px;color:#666">(this policy has no <code>action_probs</code>)</div>'
-    return (f'<div style="{PANEL_CSS}">step <b>{t}</b> of {T}<br>distance to goal: <b>{d}</b> actions<br>'
+    return (f'<div style="{PANEL_CSS}margin-top:6px">step <b>{t}</b> of {T}<br>distance to goal: <b>{d}</b> actions<br>'
             f'{status}{table}</div>')
 
 
@@ -233,8 +233,9 @@ def episode_panel(ep: Episode, color=None, cell_px: int = 22):
     outcome = (f"reached the goal in {T} steps" if ep.success else f"did not reach the goal in {T} steps")
     head = w.HTML(f'<div style="{PANEL_CSS}"><b>{html.escape(ep.name)}</b> on {html.escape(ep.scene.name)}, '
                   f'start {ep.start}, goal {ep.goal}: {outcome} (shortest path {shortest}).</div>')
-    body = w.HBox([titled("agent's view", stacks[0]), titled("goal view", goal_view),
-                   titled("map (north up)", stacks[1]), titled("", stacks[2])],
+    # views side by side with the step's numbers under them, the map on the right: fits a 680 px column
+    views_row = w.HBox([titled("agent's view", stacks[0]), titled("goal view", goal_view)])
+    body = w.HBox([w.VBox([views_row, stacks[2]]), titled("map (north up)", stacks[1])],
                   layout=w.Layout(flex_flow="row wrap", align_items="flex-start"))
     return w.VBox([head, body, w.HBox([play, slider])])
 
@@ -278,8 +279,7 @@ def explore(scenes: SceneGraph | Sequence[SceneGraph], policies: Mapping[str, ob
     if (goals is not None or start is not None) and len(scenes) != 1:
         raise ValueError("goals and start name states of one scene: give a single scene with them")
     names = list(policies)
-    picker = w.ToggleButtons(options=names, value=names[0], description="policy",
-                             style={"button_width": "90px"})
+    picker = w.ToggleButtons(options=names, value=names[0], style={"button_width": "90px"})
     scene_pages = []
     goal_pickers = []
     for k, scene in enumerate(scenes):
@@ -297,7 +297,8 @@ def explore(scenes: SceneGraph | Sequence[SceneGraph], policies: Mapping[str, ob
             w.jslink((picker, "index"), (by_policy, "selected_index"))
             goal_pages.append(by_policy)
         goal_picker = w.Dropdown(options=[(f"goal {i + 1}: state {g}", i) for i, g in enumerate(gs)], value=0,
-                                 description="goal", layout=w.Layout(width="230px"))
+                                 description="goal", style={"description_width": "40px"},
+                                 layout=w.Layout(width="230px"))
         by_goal = w.Stack(goal_pages, selected_index=0)
         w.jslink((goal_picker, "index"), (by_goal, "selected_index"))
         goal_pickers.append(goal_picker)
@@ -308,5 +309,8 @@ def explore(scenes: SceneGraph | Sequence[SceneGraph], policies: Mapping[str, ob
                               layout=w.Layout(width="230px"))
     w.jslink((scene_picker, "index"), (by_scene, "selected_index"))
     w.jslink((scene_picker, "index"), (goal_stack, "selected_index"))
-    controls = w.HBox([scene_picker, goal_stack, picker], layout=w.Layout(flex_flow="row wrap"))
+    # a single scene needs no scene picker
+    policy_label = w.HTML(f'<div style="{PANEL_CSS}padding:4px 6px 0 16px">policy</div>')
+    controls = w.HBox(([scene_picker] if len(scenes) > 1 else []) + [goal_stack, policy_label, picker],
+                      layout=w.Layout(flex_flow="row wrap"))
     return w.VBox([controls, by_scene], layout=w.Layout(border="1px solid #ddd", padding="8px"))

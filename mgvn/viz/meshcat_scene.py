@@ -275,7 +275,7 @@ class RoomView:
         W, D = self.spec.width * CELL, self.spec.depth * CELL
         centre = np.array([W / 2, D / 2, 0.3])
         if distance is None:
-            distance = 0.95 * max(W, D) + 1.6
+            distance = 0.8 * max(W, D) + 1.4
         el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
         offset = distance * np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
         # meshcat's orbit controls always look at the world origin: put the room's centre there
