@@ -273,9 +273,9 @@ class RoomView:
                      hide_grid_axes: bool = True) -> None:
         """Point meshcat's camera at the room centre from the south (azimuth 0), above, at ``elevation_deg``."""
         W, D = self.spec.width * CELL, self.spec.depth * CELL
-        centre = np.array([W / 2, D / 2, 0.3])
+        centre = np.array([W / 2, D / 2, 0.9])
         if distance is None:
-            distance = 0.8 * max(W, D) + 1.4
+            distance = 0.75 * max(W, D) + 1.3
         el, az = np.radians(elevation_deg), np.radians(azimuth_deg)
         offset = distance * np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
         # meshcat's orbit controls always look at the world origin: put the room's centre there
