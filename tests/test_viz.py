@@ -289,7 +289,12 @@ def test_explorer_has_one_frame_per_step(bathroom):
     panel = episode_panel(ep)
     sliders = [c for c in panel.children[-1].children if isinstance(c, w.IntSlider)]
     assert sliders and sliders[0].max == ep.length
-    stacks = [c for box in panel.children[1].children for c in box.children if isinstance(c, w.Stack)]
+    def stacks_in(widget):
+        if isinstance(widget, w.Stack):
+            return [widget]
+        return [s for c in getattr(widget, "children", ()) for s in stacks_in(c)]
+
+    stacks = stacks_in(panel)  # the agent's views, the maps and the step panels
     assert len(stacks) == 3 and all(len(s.children) == ep.length + 1 for s in stacks)
 
     class NoProbs:
