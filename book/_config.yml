@@ -47,7 +47,8 @@ sphinx:
     nb_merge_streams: true
     nb_render_markdown_format: myst  # tables printed by cells render as tables
     html_show_sourcelink: false
-    # ipywidgets 8 calls MathJax 2's MathJax.Hub.Queue, which MathJax 3 lacks: without this
-    # shim (written into _vendor by scripts/vendor_js.sh) no widget renders on a page with maths
+    # ipywidgets 8 under MathJax 3 and the theme's Font Awesome: without these shims
+    # (written into _vendor by scripts/vendor_js.sh) widgets on a page with maths do not
+    # render and the Play button throws
     html_js_files:
-      - ipywidgets-mathjax3-shim.js
+      - ipywidgets-shims.js
