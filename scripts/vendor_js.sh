@@ -54,11 +54,17 @@ if fetch mathjax "$MATHJAX" mathjax; then
   echo "$MATHJAX" > "$vendor/.mathjax.version"
 fi
 
-# ipywidgets 8 typesets widget labels with MathJax 2's API (MathJax.Hub.Queue) whenever
-# window.MathJax exists; under MathJax 3 that throws and no widget renders. This shim
-# gives MathJax 3 a Hub.Queue that typesets through typesetPromise. book/_config.yml
-# loads it on every page (html_js_files).
-cat > "$vendor/ipywidgets-mathjax3-shim.js.tmp" <<'JS'
+# Two shims that let ipywidgets 8's static widgets work inside the book's theme;
+# book/_config.yml loads this file on every page (html_js_files), before the
+# theme's deferred scripts run.
+# 1. ipywidgets typesets widget labels with MathJax 2's API (MathJax.Hub.Queue) whenever
+#    window.MathJax exists; under MathJax 3 that throws and no widget renders. Give
+#    MathJax 3 a Hub.Queue that typesets through typesetPromise.
+# 2. The theme's Font Awesome (SVG + JS) replaces every <i class="fa ..."> with an <svg>;
+#    the Play widget then finds no <i> to switch between play and pause and throws, so
+#    it never plays. "nest" puts the <svg> inside the <i> instead.
+cat > "$vendor/ipywidgets-shims.js.tmp" <<'JS'
+window.FontAwesomeConfig = Object.assign(window.FontAwesomeConfig || {}, {autoReplaceSvg: "nest"});
 (function () {
   function shim() {
     var mj = window.MathJax;
@@ -77,8 +83,9 @@ cat > "$vendor/ipywidgets-mathjax3-shim.js.tmp" <<'JS'
   window.addEventListener("load", shim);
 })();
 JS
-mv "$vendor/ipywidgets-mathjax3-shim.js.tmp" "$vendor/ipywidgets-mathjax3-shim.js"
+mv "$vendor/ipywidgets-shims.js.tmp" "$vendor/ipywidgets-shims.js"
+rm -f "$vendor/ipywidgets-mathjax3-shim.js"
 
-for f in ipywidgets-mathjax3-shim.js html-manager/embed-amd.js requirejs/require.min.js mathjax/tex-mml-chtml.js; do
+for f in ipywidgets-shims.js html-manager/embed-amd.js requirejs/require.min.js mathjax/tex-mml-chtml.js; do
   [[ -s "$vendor/$f" ]] || { echo "vendor_js: $vendor/$f is missing" >&2; exit 1; }
 done

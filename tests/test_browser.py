@@ -10,6 +10,7 @@ scroll) is then checked for non-blank pixels in those two rectangles.
 
 from __future__ import annotations
 
+import html as html_lib
 import json
 import re
 import shutil
@@ -28,31 +29,51 @@ PAGE = "chapters/01_task_and_world.html"
 WIDTH = 1280
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
          "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-         "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=15000"]
+         "--host-resolver-rules=MAP * ~NOTFOUND", "--virtual-time-budget=30000"]
 
 # writes the targets' page rectangles and some widget facts into the DOM, once the widgets had time to render
 _PROBE = """<script>
 (function () {
+  // polls (no reliance on the load event's timing under virtual time): once the explorer's
+  // images have loaded, record where things are, press play, and record again a little later
+  var pre = document.createElement("pre");
+  pre.id = "mgvn-probe";
+  var out = {phase: "waiting"};
+  function write() { pre.textContent = JSON.stringify(out); }
   function targets() {
     return {meshcat: document.querySelector(".mgvn-meshcat"),
             widgets: document.querySelector(".widget-vbox")};
   }
-  function run() {
+  var ticks = 0, pressedAt = -1;
+  var timer = setInterval(function () {
+    ticks += 1;
+    if (!pre.parentNode && document.body) document.body.appendChild(pre);
     var t = targets();
-    var out = {};
+    var imgs = Array.from(document.querySelectorAll(".widget-image"));
+    var loaded = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
+    if (pressedAt < 0) {
+      if (!(t.widgets && loaded > 0) && ticks < 150) { out.ticks = ticks; write(); return; }
       for (var k in t) {
         if (t[k]) { var r = t[k].getBoundingClientRect(); out[k] = [r.left, r.top + window.scrollY, r.width, r.height]; }
       }
-      var imgs = Array.from(document.querySelectorAll(".widget-image"));
       out.images = imgs.length;
-      out.images_loaded = imgs.filter(function (i) { return i.naturalWidth > 0; }).length;
+      out.images_loaded = loaded;
       out.sliders = document.querySelectorAll(".widget-slider").length;
-      var pre = document.createElement("pre");
-      pre.id = "mgvn-probe";
-      pre.textContent = JSON.stringify(out);
-      document.body.appendChild(pre);
-  }
-  window.addEventListener("load", function () { setTimeout(run, 6000); });
+      out.text_before = t.widgets ? t.widgets.innerText : "";
+      // the explorer's play button: jslink in the page must step the slider and the panels
+      var play = t.widgets ? t.widgets.querySelector(".widget-play button") : null;
+      out.play_button = !!play;
+      try { if (play) play.click(); } catch (e) { out.play_error = String(e); }
+      out.phase = "pressed";
+      pressedAt = ticks;
+      write();
+    } else if (ticks - pressedAt >= 12) {
+      out.text_after = t.widgets ? t.widgets.innerText : "";
+      out.phase = "done";
+      write();
+      clearInterval(timer);
+    }
+  }, 200);
 })();
 </script>"""
 
@@ -88,9 +109,11 @@ def layout(built_page):
         r = _chromium(["--dump-dom", copy.as_uri()])
     finally:
         copy.unlink(missing_ok=True)
-    m = re.search(r'<pre id="mgvn-probe">(.*?)</pre>', r.stdout, re.S)
+    m = re.search(r'<pre id="mgvn-probe"[^>]*>(.*?)</pre>', r.stdout, re.S)
     assert m, f"the probe did not run; chromium said: {r.stderr[-2000:]}"
-    return json.loads(m.group(1).replace("&quot;", '"'))
+    found = json.loads(html_lib.unescape(m.group(1)))
+    assert found.get("phase") == "done", f"the page did not finish rendering in virtual time: {found}"
+    return found
 
 
 def _screenshot(page: Path, height: int, out: Path):
@@ -125,6 +148,14 @@ def test_widgets_render_offline(layout):
     assert "widgets" in layout, f"no widget rendered in the page: {layout}"
     assert layout["images"] > 0 and layout["images_loaded"] > 0, layout
     assert layout["sliders"] >= 1, layout
+
+
+def test_explorer_steps_in_the_static_page(layout):
+    # no kernel: the play button, slider and panels are linked in the browser (jslink)
+    before = re.search(r"step (\d+) of (\d+)", layout.get("text_before", ""))
+    after = re.search(r"step (\d+) of (\d+)", layout.get("text_after", ""))
+    assert layout.get("play_button") and before and after, layout
+    assert int(before.group(1)) == 0 and int(after.group(1)) > 0, (before.group(0), after.group(0))
 
 
 def test_meshcat_canvas_and_explorer_are_not_blank(built_page, layout, tmp_path):
