@@ -67,8 +67,15 @@ _PROBE = """<script>
       out.phase = "pressed";
       pressedAt = ticks;
       write();
-    } else if (ticks - pressedAt >= 12) {
+    } else if (ticks - pressedAt === 12) {
       out.text_after = t.widgets ? t.widgets.innerText : "";
+      // then pick the second policy: the policy buttons select a child of a Stack
+      var buttons = t.widgets ? t.widgets.querySelectorAll(".widget-toggle-buttons button") : [];
+      out.policy_buttons = buttons.length;
+      if (buttons.length > 1) buttons[1].click();
+      write();
+    } else if (ticks - pressedAt >= 16) {
+      out.text_second_policy = t.widgets ? t.widgets.innerText : "";
       out.phase = "done";
       write();
       clearInterval(timer);
@@ -156,6 +163,10 @@ def test_explorer_steps_in_the_static_page(layout):
     after = re.search(r"step (\d+) of (\d+)", layout.get("text_after", ""))
     assert layout.get("play_button") and before and after, layout
     assert int(before.group(1)) == 0 and int(after.group(1)) > 0, (before.group(0), after.group(0))
+    assert layout.get("policy_buttons", 0) >= 2, layout
+    first = layout["text_before"].split(" on ")[0].split()[-1]
+    second = layout["text_second_policy"].split(" on ")[0].split()[-1]
+    assert first != second, f"picking the second policy did not change the episode shown ({first!r})"
 
 
 def test_meshcat_canvas_and_explorer_are_not_blank(built_page, layout, tmp_path):
