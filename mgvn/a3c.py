@@ -108,10 +108,13 @@ class A3CConfig:
     def frames_per_rollout(self) -> int:
         return self.envs_per_worker * self.t_max
 
-    def validate(self) -> None:
-        """Refuse a configuration that cannot work, before any process starts."""
+    def validate(self, check_scene: bool = True) -> None:
+        """Refuse a configuration that cannot work, before any process starts.
+
+        ``check_scene=False`` when the scene is passed in (its name is then a label).
+        """
         problems = []
-        if self.scene not in CATEGORIES:
+        if check_scene and self.scene not in CATEGORIES:
             problems.append(f"unknown scene {self.scene!r} (choose one of {', '.join(CATEGORIES)})")
         if self.method not in METHODS:
             problems.append(f"unknown method {self.method!r} (choose one of {', '.join(METHODS)})")
@@ -242,6 +245,7 @@ class Learner:
         self.prev_f = None  # features of the last view of the previous rollout (for InvDM)
         self.prev_action = torch.zeros(B, dtype=torch.long)
         self.prev_done = torch.ones(B, dtype=torch.bool)
+        self.timing = {"env": 0.0, "forward": 0.0, "backward": 0.0, "optimizer": 0.0}  # seconds per phase
 
     # -- state for bit-identical resume of the synchronous mode
     def state_dict(self) -> dict:
@@ -267,8 +271,10 @@ class Learner:
 
     def rollout_and_update(self) -> dict:
         """Algorithm 1 for one rollout of every environment; returns its statistics."""
-        cfg, net, env = self.cfg, self.net, self.env
+        cfg, net, env, clock = self.cfg, self.net, self.env, time.perf_counter
+        t0 = clock()
         net.load_state_dict(self.shared_net.state_dict())  # synchronise theta' = theta
+        t_env, t1 = 0.0, clock()
         B, Tm = cfg.envs_per_worker, cfg.t_max
         h, c = (x.detach() for x in self.lstm_state)
         f_goals = net.encoder(self.goal_images)  # (G, 256): detail 3, once per rollout
@@ -281,8 +287,10 @@ class Learner:
         goals = np.empty((Tm, B), dtype=np.int64)
         terminated_count, lengths = 0, []
         for t in range(Tm):
+            te = clock()
             s = env.state.copy()
-            obs = self.obs_table[torch.from_numpy(s)]
+            obs = self.obs_table[torch.from_numpy(s)]  # gather the views: part of the environment's cost
+            t_env += clock() - te
             f_s = net.encoder(obs)
             h, c = net.recur(f_s, (h, c), self.reset_mask)  # detail 4
             slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
@@ -291,7 +299,9 @@ class Learner:
             states[t], goals[t] = s, env.goal
             next_states[t] = self.T[torch.from_numpy(s), a].numpy()  # the state reached, before any reset
             ep_steps = env.steps + 1
+            te = clock()
             r = env.step(a.numpy())
+            t_env += clock() - te
             done = r.terminated | r.truncated
             terminated_count += int(r.terminated.sum())
             lengths.extend(ep_steps[r.terminated].tolist())
@@ -332,10 +342,18 @@ class Learner:
             loss = loss + cfg.invdm_coef * il
             stats.update(invdm_loss=float(il.detach()), invdm_acc=acc, invdm_pairs=n_pairs)
         self.prev_f, self.prev_action, self.prev_done = F_all[-1].detach(), actions[-1].clone(), dones[-1].clone()
+        t2 = clock()
         net.zero_grad(set_to_none=False)
         loss.backward()
+        t3 = clock()
         grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
         self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
+        t4 = clock()
+        tm = self.timing
+        tm["env"] += t_env
+        tm["forward"] += (t2 - t1) - t_env
+        tm["backward"] += t3 - t2
+        tm["optimizer"] += (t4 - t3) + (t1 - t0)
         stats.update(loss=float(loss.detach()), policy_loss=float(policy_loss.detach()) / n_samples,
                      value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples,
                      grad_norm=float(grad_norm))
@@ -403,7 +421,7 @@ def load_checkpoint(path: str | Path) -> dict:
 
 
 def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
-    cfg.validate()
+    cfg.validate(check_scene=scene is None)
     scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
     if cfg.goals is None and cfg.num_goals > len(scene.goal_candidates):
         raise ValueError(f"num_goals={cfg.num_goals} exceeds the {len(scene.goal_candidates)} goal candidates of {scene.name}")

@@ -385,6 +385,14 @@ def _decor(rng, W, D) -> tuple[list[Box], np.ndarray]:
     return boxes, keep_free
 
 
+def _check_seed(seed) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"scene seed must be an integer, got {type(seed).__name__} {seed!r}")
+    if seed < 0:
+        raise ValueError(f"scene seed must be non-negative, got {seed}")
+    return int(seed)
+
+
 def generate_scene(category: str, seed: int) -> SceneSpec:
     """A room of ``category`` drawn from ``seed``; the same arguments give the same room.
 
@@ -393,11 +401,7 @@ def generate_scene(category: str, seed: int) -> SceneSpec:
     """
     if category not in CATALOGUE:
         raise ValueError(f"unknown scene category {category!r}; choose one of {', '.join(CATEGORIES)}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"scene seed must be an integer, got {type(seed).__name__} {seed!r}")
-    seed = int(seed)
-    if seed < 0:
-        raise ValueError(f"scene seed must be non-negative, got {seed}")
+    seed = _check_seed(seed)
     cat = CATALOGUE[category]
     target_free = TARGET_STATES[category] // 4
     # a stable stream per (category, seed)
@@ -442,3 +446,20 @@ def generate_scene(category: str, seed: int) -> SceneSpec:
             return SceneSpec(category, seed, W, D, pattern, _jitter(rng, fcolor, 0.04),
                              _jitter(rng, (0.95, 0.95, 0.93), 0.02), tuple(walls), tuple(decor), tuple(furniture))
     raise RuntimeError(f"could not lay out a {category} room for seed {seed}")  # pragma: no cover
+
+
+def small_room(width: int = 4, depth: int = 3, seed: int = 0) -> SceneSpec:
+    """A bare room of ``width x depth`` cells with a door, windows and pictures, no furniture.
+
+    Small enough (``4 * width * depth`` states) that an agent learns it in
+    seconds: the tests' and exercises' tiny task. Build it with
+    :func:`mgvn.scenes.graph.build_graph`.
+    """
+    _check_seed(seed)
+    if width < 2 or depth < 2:
+        raise ValueError(f"a room needs at least 2 x 2 cells, got {width} x {depth}")
+    rng = np.random.default_rng([int(seed), width, depth, 7])
+    walls = _wall_boxes(rng, width, depth)
+    decor, _ = _decor(rng, width, depth)
+    return SceneSpec("Small", int(seed), width, depth, "wood", _jitter(rng, (0.62, 0.45, 0.3), 0.04),
+                     (0.95, 0.95, 0.93), tuple(walls), tuple(decor), ())
