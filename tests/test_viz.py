@@ -77,17 +77,23 @@ def _wait_gone(pid: int, timeout: float = 6.0) -> bool:
 pytestmark = pytest.mark.skipif(not Path("/proc/self/fd").is_dir(), reason="the server tests read /proc (Linux)")
 
 _OWNER = textwrap.dedent("""
-    import sys, time
+    import sys, threading, time
     from mgvn.viz import server
-    s = server.get_server()
+    if sys.argv[1] == "thread":  # started off the main thread: no PR_SET_PDEATHSIG, the watcher alone
+        box = []
+        t = threading.Thread(target=lambda: box.append(server.get_server()))
+        t.start(); t.join()
+        s = box[0]
+    else:
+        s = server.get_server()
     print(s.pid, s.zmq_url, s.web_url, flush=True)
     time.sleep(120)
 """)
 
 
-def _spawn_owner():
+def _spawn_owner(where: str = "main"):
     """A separate Python process that starts a server; returns (process, server pid, zmq url, web url)."""
-    proc = subprocess.Popen([sys.executable, "-c", _OWNER], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", _OWNER, where], stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline().split()
     assert len(line) == 3, f"the owner process printed {line!r}"
     return proc, int(line[0]), line[1], line[2]
@@ -111,9 +117,10 @@ def test_server_listens_on_loopback_only():
     assert _wait_gone(pid)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
-def test_killing_the_owner_leaves_no_server(sig):
-    owner, pid, _, _ = _spawn_owner()
+@pytest.mark.parametrize("sig,where", [(signal.SIGKILL, "main"), (signal.SIGTERM, "main"),
+                                       (signal.SIGKILL, "thread")])
+def test_killing_the_owner_leaves_no_server(sig, where):
+    owner, pid, _, _ = _spawn_owner(where)
     assert not _gone(pid)
     owner.send_signal(sig)
     owner.wait()

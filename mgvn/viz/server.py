@@ -17,6 +17,11 @@ bridge itself (``python -m mgvn.viz.server --parent-pid PID``) with
 Nothing is started until a live viewer is asked for (:func:`get_server`);
 building a scene and embedding it statically needs no server at all (see
 :mod:`mgvn.viz.meshcat_scene`).
+
+Loopback only means the live viewer opens in a browser on the kernel's machine.
+For a kernel on another machine, forward the port (``ssh -L 7000:127.0.0.1:7000``)
+or use the static embed, which needs no server. There is one server, so every
+live iframe of a kernel shows the scene shown last.
 """
 
 from __future__ import annotations
