@@ -15,7 +15,7 @@ from importlib import import_module
 _EXPORTS = {
     "RoomView": "meshcat_scene", "record_episode": "meshcat_scene", "show": "meshcat_scene",
     "show_static": "meshcat_scene", "show_live": "meshcat_scene", "distance_map": "meshcat_scene",
-    "success_map": "meshcat_scene", "AGENT_COLORS": "meshcat_scene",
+    "success_map": "meshcat_scene", "AGENT_COLORS": "plots",
     "explore": "explorer", "episode_panel": "explorer", "rollout": "explorer", "top_down_image": "explorer",
     "learning_curves": "plots", "top_down": "plots", "view_gallery": "plots",
 }

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import html
 import io
-from typing import Callable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from ..scenes.graph import ACTION_NAMES, SceneGraph
 from ..scenes.spec import CELL
-from .meshcat_scene import AGENT_COLORS, GOAL_COLOR, _EXTRA_COLORS
+from .plots import _EXTRA_COLORS, AGENT_COLORS, GOAL_COLOR
 
 __all__ = ["explore", "episode_panel", "rollout", "top_down_image", "Episode"]
 

@@ -37,17 +37,12 @@ from meshcat.path import Path
 from meshcat.servers.tree import SceneTree, find_node, walk
 
 from ..scenes.graph import SceneGraph
-from ..scenes.spec import CELL, WALL_HEIGHT, SceneSpec
+from ..scenes.spec import CELL, SceneSpec
+from .plots import _EXTRA_COLORS, AGENT_COLORS, GOAL_COLOR  # one colour per agent, in 3D and in the plots
 
 __all__ = ["RecordingWindow", "RoomView", "record_episode", "show", "show_static", "show_live",
            "distance_map", "success_map", "AGENT_COLORS", "viz_mode"]
 
-# One colour per kind of agent, the same in the 3D scenes and the matplotlib plots.
-AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "trained": (0.20, 0.70, 0.25),
-                "a3c": (0.20, 0.70, 0.25), "invdm": (0.60, 0.30, 0.80), "mgcl": (0.85, 0.20, 0.55)}
-_EXTRA_COLORS = [(0.95, 0.75, 0.1), (0.1, 0.75, 0.75), (0.55, 0.35, 0.2), (0.4, 0.4, 0.4)]
-GOAL_COLOR = (1.0, 0.78, 0.05)
-START_COLOR = (0.15, 0.15, 0.15)
 STEPS_PER_SECOND = 4.0  # animation speed of an agent along its path
 MODES = ("static", "live")
 

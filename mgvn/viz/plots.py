@@ -4,7 +4,7 @@
 - :func:`top_down`: a room from above with goals, a start and episode paths;
 - :func:`view_gallery`: a grid of first-person views.
 
-Colours per agent are :data:`mgvn.viz.meshcat_scene.AGENT_COLORS`, the same as in 3D.
+Colours per agent are :data:`AGENT_COLORS`, shared with the 3D scenes and the explorer.
 """
 
 from __future__ import annotations
@@ -15,9 +15,15 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from ..scenes.spec import CELL
-from .meshcat_scene import AGENT_COLORS, GOAL_COLOR, _EXTRA_COLORS
 
-__all__ = ["STYLE", "style", "agent_color", "learning_curves", "top_down", "view_gallery"]
+__all__ = ["STYLE", "style", "agent_color", "learning_curves", "top_down", "view_gallery", "AGENT_COLORS",
+           "GOAL_COLOR"]
+
+# One colour per kind of agent, the same here, in the 3D scenes and in the explorer.
+AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "trained": (0.20, 0.70, 0.25),
+                "a3c": (0.20, 0.70, 0.25), "invdm": (0.60, 0.30, 0.80), "mgcl": (0.85, 0.20, 0.55)}
+_EXTRA_COLORS = [(0.95, 0.75, 0.1), (0.1, 0.75, 0.75), (0.55, 0.35, 0.2), (0.4, 0.4, 0.4)]
+GOAL_COLOR = (1.0, 0.78, 0.05)
 
 STYLE = {
     "figure.dpi": 100,
