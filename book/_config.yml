@@ -7,7 +7,9 @@ only_build_toc_files: true
 exclude_patterns: [_build, _vendor, _ext, "**.ipynb_checkpoints", "**/__pycache__"]
 
 execute:
-  # force: the cache does not notice a changed MGVN_BUDGET
+  # force: the cache does not notice a changed MGVN_BUDGET. Sphinx still executes only
+  # the pages it re-reads, so build with --all (scripts/build_book.sh does) after a
+  # change of budget or of the library.
   execute_notebooks: force
   timeout: 1800
   allow_errors: false

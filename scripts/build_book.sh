@@ -22,6 +22,8 @@ fi
 export MGVN_BUDGET="${MGVN_BUDGET:-book}"
 echo "build_book: MGVN_BUDGET=$MGVN_BUDGET"
 start=$(date +%s)
-"$VENV/bin/jupyter-book" build "$ROOT/book" -W --keep-going
+# --all: Sphinx re-reads (so re-executes) only pages whose source changed, but the
+# outputs also depend on MGVN_BUDGET and on the library: always execute every page.
+"$VENV/bin/jupyter-book" build "$ROOT/book" --all -W --keep-going
 echo "build_book: built in $(( $(date +%s) - start )) s at MGVN_BUDGET=$MGVN_BUDGET"
 echo "build_book: open $ROOT/book/_build/html/index.html"

@@ -82,8 +82,8 @@ def build_book_once() -> Path:
                     print(f"book_build: vendor_js.sh failed ({v.returncode}): {v.stderr[-500:]}",
                           file=sys.stderr)
             start = time.time()
-            proc = subprocess.run([*_jupyter_book(), "build", str(BOOK), "--path-output", str(out), "-W",
-                                   "--keep-going"], cwd=ROOT, env=env, capture_output=True, text=True,
+            proc = subprocess.run([*_jupyter_book(), "build", str(BOOK), "--path-output", str(out), "--all",
+                                   "-W", "--keep-going"], cwd=ROOT, env=env, capture_output=True, text=True,
                                   timeout=BUILD_TIMEOUT_S)
             _log = proc.stdout + proc.stderr
             if proc.returncode != 0:
