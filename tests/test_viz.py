@@ -318,3 +318,33 @@ def test_explorer_has_one_frame_per_step(bathroom):
     assert len(by_goal.children) == 2 and all(len(s.children) == 3 for s in by_goal.children)
     walk = rollout(bathroom, NoProbs(), start, goal, 12)
     assert walk.probs is None and walk.length == 12
+
+
+def test_explorer_probabilities_of_a_recurrent_policy(bathroom):
+    from mgvn.viz.explorer import rollout
+
+    class Counting:
+        """Its memory is a step counter that act and action_probs both advance (like NetworkPolicy)."""
+
+        def reset(self, mask):
+            self.t = 0
+
+        def _step(self):
+            self.t += 1
+            return self.t
+
+        def act(self, states, goals, rng):
+            t = self._step()
+            return np.array([0 if t % 2 else 1])
+
+        def action_probs(self, states, goals):
+            t = self._step()
+            p = np.array([1.0, 0.0, 0.0]) if t % 2 else np.array([0.0, 1.0, 0.0])
+            return p[None]
+
+    goal = int(bathroom.goal_candidates[0])
+    start = int(np.argmax(bathroom.distances[:, goal]))
+    ep = rollout(bathroom, Counting(), start, goal, max_steps=10)
+    assert ep.length > 0
+    # the probability of each action taken is 1: probs line up with the memory act used
+    assert np.all(ep.probs[np.arange(ep.length), ep.actions] == 1.0)

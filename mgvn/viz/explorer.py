@@ -13,8 +13,11 @@ between precomputed children of ``ipywidgets.Stack`` widgets, wired with
 built book) where no kernel runs: its state is embedded in the page.
 
 Action probabilities come from ``policy.action_probs(states, goals) -> (B, 3)``
-when the policy has that method; the explorer calls it at each state just
-before ``act``, so a recurrent policy must not advance its memory in it.
+when the policy has that method. The episode is first run with ``act``; then the
+policy is reset and ``action_probs`` is called once per step along the same
+states, so a recurrent policy whose ``action_probs`` advances its memory as
+``act`` does (``mgvn.a3c.NetworkPolicy``) reports the probabilities it acted on,
+and so does one whose ``action_probs`` has no side effects.
 """
 
 from __future__ import annotations
@@ -53,25 +56,28 @@ class Episode:
 
 def rollout(scene: SceneGraph, policy, start: int, goal: int, max_steps: int = 40, seed: int = 0,
             name: str = "policy") -> Episode:
-    """Run ``policy`` (the :mod:`mgvn.evaluation` protocol) from ``start`` until ``goal`` or ``max_steps``."""
+    """Run ``policy`` (the :mod:`mgvn.evaluation` protocol) from ``start`` until ``goal`` or ``max_steps``.
+
+    ``probs`` ``(T+1, 3)`` are replayed afterwards along the visited states (module docstring).
+    """
     rng = np.random.default_rng(seed)
-    has_probs = callable(getattr(policy, "action_probs", None))
+    g = np.array([int(goal)])
     policy.reset(np.ones(1, dtype=bool))
-    s, g = int(start), np.array([int(goal)])
-    states, actions, probs = [s], [], []
+    s = int(start)
+    states, actions = [s], []
     for _ in range(int(max_steps)):
-        if has_probs:
-            probs.append(np.asarray(policy.action_probs(np.array([s]), g), dtype=float).reshape(3))
         if s == goal:
             break
         a = int(np.asarray(policy.act(np.array([s]), g, rng))[0])
         actions.append(a)
         s = int(scene.transitions[s, a])
         states.append(s)
-    if has_probs and len(probs) < len(states):
-        probs.append(np.asarray(policy.action_probs(np.array([s]), g), dtype=float).reshape(3))
-    return Episode(scene, name, start, goal, np.asarray(states, np.int64), np.asarray(actions, np.int64),
-                   np.asarray(probs) if has_probs else None)
+    probs = None
+    if callable(getattr(policy, "action_probs", None)):
+        policy.reset(np.ones(1, dtype=bool))
+        probs = np.stack([np.asarray(policy.action_probs(np.array([x]), g), dtype=float).reshape(3) for x in states])
+        policy.reset(np.ones(1, dtype=bool))
+    return Episode(scene, name, start, goal, np.asarray(states, np.int64), np.asarray(actions, np.int64), probs)
 
 
 # ------------------------------------------------------------------------- images
