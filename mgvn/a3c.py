@@ -556,7 +556,9 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
             except queue_mod.Empty:
                 for r, p in enumerate(procs):
                     if r not in finished and p.exitcode is not None:
-                        raise RuntimeError(f"A3C worker {r} died with exit code {p.exitcode} and no report")
+                        raise RuntimeError(
+                            f"A3C worker {r} died with exit code {p.exitcode} and no report (workers are spawned: "
+                            "a script that starts training needs an `if __name__ == '__main__':` guard)")
                 continue
             if kind == "error":
                 raise RuntimeError(f"A3C worker {rank} failed:\n{payload}")

@@ -34,7 +34,7 @@ FIG6_SCENES = ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")
 FIG6_GOALS = (2, 4)
 FIG6_METHODS = tuple(METHODS)
 # Training frames per scene for the stored full-budget grid (see results/fig6/README.md).
-FIG6_FRAMES = {"Bathroom": 300_000, "Bedroom": 500_000, "LivingRoom": 500_000, "Kitchen": 700_000}
+FIG6_FRAMES = {"Bathroom": 300_000, "Bedroom": 600_000, "LivingRoom": 600_000, "Kitchen": 900_000}
 
 
 def provenance() -> dict:
@@ -62,10 +62,21 @@ def run_name(cfg: A3CConfig) -> str:
     return f"{cfg.scene}-s{cfg.scene_seed}_{cfg.num_goals}goals_{cfg.method}_seed{cfg.seed}"
 
 
+def _finite(x):
+    """NaN (e.g. the mean length of no successful episode) becomes null: strict JSON."""
+    if isinstance(x, float) and x != x:
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
 def _write_json_atomic(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(payload, indent=1))
+    tmp.write_text(json.dumps(_finite(payload), indent=1, allow_nan=False))
     os.replace(tmp, path)
 
 
@@ -139,10 +150,11 @@ def fig6_grid(frames: dict[str, int], seeds: Iterable[int] = (0, 1, 2), scenes: 
     other :class:`A3CConfig` field for every run.
     """
     out = []
-    for scene in scenes:
-        for k in goal_counts:
-            for method in methods:
-                for seed in seeds:
+    # seeds outermost: a grid cut short still has every cell for the first seeds
+    for seed in seeds:
+        for scene in scenes:
+            for k in goal_counts:
+                for method in methods:
                     cfg = A3CConfig(scene=scene, num_goals=k, method=method, seed=seed,
                                     total_frames=int(frames[scene]), **overrides)
                     cfg.validate()
