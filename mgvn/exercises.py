@@ -1,0 +1,111 @@
+"""Checkers for the chapters' code exercises: the reader's function against the reference.
+
+Each ``check_*`` runs the reader's function and mgvn's on the same inputs
+(hand-made edge cases first, then random ones) and raises ``AssertionError``
+with the first input where they disagree; it returns a short message when all
+agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .a3c import a3c_losses, n_step_returns
+from .evaluation import spl
+from .mgcl import relabel_for_goals
+
+
+def _returns_cases(rng):
+    yield np.array([[0.0], [0.0], [1.0], [0.0], [0.0]]), np.array([[0], [0], [1], [0], [0]], bool), np.array([0.5]), 0.9
+    yield np.zeros((5, 2)), np.zeros((5, 2), bool), np.array([1.0, -1.0]), 0.99
+    for _ in range(20):
+        T, B = int(rng.integers(1, 8)), int(rng.integers(1, 5))
+        yield ((rng.random((T, B)) < 0.2).astype(float), rng.random((T, B)) < 0.2, rng.normal(size=B),
+               float(rng.uniform(0.5, 1.0)))
+
+
+def check_n_step_returns(fn) -> str:
+    """``fn(rewards (T, B), dones (T, B) bool, bootstrap (B,), gamma) -> returns (T, B)`` (Eq. 1)."""
+    rng = np.random.default_rng(0)
+    for k, (r, d, v, g) in enumerate(_returns_cases(rng)):
+        want = n_step_returns(torch.tensor(r), torch.tensor(d), torch.tensor(v), g).numpy()
+        got = np.asarray(fn(r.copy(), d.copy(), v.copy(), g), dtype=float)
+        assert got.shape == want.shape, f"case {k}: shape {got.shape}, expected {want.shape}"
+        assert np.allclose(got, want, atol=1e-6), (
+            f"case {k}: rewards={r.tolist()}, dones={d.astype(int).tolist()}, bootstrap={v.tolist()}, gamma={g}\n"
+            f"got {np.round(got, 4).tolist()}\nexpected {np.round(want, 4).tolist()}")
+    return "n-step returns: all 22 cases agree with mgvn.a3c.n_step_returns"
+
+
+def check_a3c_losses(fn) -> str:
+    """``fn(logits (N, 3), values (N,), actions (N,), returns (N,)) -> (policy_loss, value_loss, entropy)``."""
+    rng = np.random.default_rng(1)
+    for k in range(20):
+        n = int(rng.integers(1, 10))
+        args = (torch.tensor(rng.normal(size=(n, 3))), torch.tensor(rng.normal(size=n)),
+                torch.tensor(rng.integers(0, 3, n)), torch.tensor(rng.normal(size=n)))
+        want = [float(x) for x in a3c_losses(*args)]
+        got = [float(x) for x in fn(*[a.clone() for a in args])]
+        for name, w, g in zip(("policy_loss", "value_loss", "entropy"), want, got):
+            assert abs(w - g) < 1e-5 * max(1.0, abs(w)), f"case {k}: {name} = {g:.6f}, expected {w:.6f}"
+    return "A3C losses: all 20 cases agree with mgvn.a3c.a3c_losses"
+
+
+def _relabel_cases(rng):
+    yield [5, 7, 9, 3, 4], [1] * 5, [False] * 5, [1, 9]
+    yield [9, 2, 9, 4, 5], [1] * 5, [False] * 5, [1, 9]
+    yield [2, 3, 4, 5, 9], [1] * 5, [False] * 5, [1, 9]
+    yield [2, 1, 6, 9, 3], [1, 1, 4, 4, 4], [False, True, False, False, False], [1, 4, 9]
+    for _ in range(40):
+        T = int(rng.integers(1, 12))
+        goal_set = sorted(rng.choice(8, size=int(rng.integers(2, 5)), replace=False).tolist())
+        goals, dones, g = [], [], int(rng.choice(goal_set))
+        nxt = rng.integers(0, 8, T).tolist()
+        for t in range(T):
+            goals.append(g)
+            dones.append(nxt[t] == g)
+            if dones[-1]:
+                g = int(rng.choice(goal_set))
+        yield nxt, goals, dones, goal_set
+
+
+def check_relabel(fn) -> str:
+    """``fn(next_states, goals, dones, goal_set, gamma) -> list of (goal, steps, rewards, returns)``.
+
+    Compared with :func:`mgvn.mgcl.relabel_for_goals` in order; each item may be
+    a tuple or an object with those attributes.
+    """
+    rng = np.random.default_rng(2)
+
+    def norm(x):
+        if isinstance(x, tuple):
+            g, s, r, R = x
+        else:
+            g, s, r, R = x.goal, x.steps, x.rewards, x.returns
+        return int(g), np.asarray(s).tolist(), np.asarray(r, float), np.asarray(R, float)
+
+    for k, (nxt, goals, dones, gs) in enumerate(_relabel_cases(rng)):
+        want = [norm(x) for x in relabel_for_goals(nxt, goals, dones, gs, 0.9)]
+        got = [norm(x) for x in fn(list(nxt), list(goals), list(dones), list(gs), 0.9)]
+        where = f"case {k}: next_states={list(nxt)}, goals={list(goals)}, dones={list(dones)}, goal_set={gs}"
+        assert len(got) == len(want), f"{where}\ngot {len(got)} extra rollouts, expected {len(want)}: " \
+                                      f"{[(w[0], w[1]) for w in want]}"
+        for a, b in zip(got, want):
+            assert a[0] == b[0] and a[1] == b[1], f"{where}\ngot goal {a[0]} steps {a[1]}, expected goal {b[0]} steps {b[1]}"
+            assert np.allclose(a[2], b[2]) and np.allclose(a[3], b[3], atol=1e-6), f"{where}\nrewards/returns differ for goal {b[0]}"
+    return "MgCl relabelling: all 44 cases agree with mgvn.mgcl.relabel_for_goals"
+
+
+def check_spl(fn) -> str:
+    """``fn(successes, shortest, taken) -> float`` (Anderson et al. 2018)."""
+    rng = np.random.default_rng(3)
+    cases = [([1, 0, 1], [4, 5, 6], [4, 9, 12]), ([0, 0], [3, 3], [3, 3]), ([1], [0], [0])]
+    for _ in range(20):
+        n = int(rng.integers(1, 10))
+        l = rng.integers(1, 20, n)
+        cases.append((rng.random(n) < 0.6, l, l + rng.integers(0, 30, n)))
+    for k, (s, l, p) in enumerate(cases):
+        want, got = spl(s, l, p), float(fn(np.asarray(s), np.asarray(l), np.asarray(p)))
+        assert abs(want - got) < 1e-9, f"case {k}: got {got:.6f}, expected {want:.6f}"
+    return f"SPL: all {len(cases)} cases agree with mgvn.evaluation.spl"
