@@ -13,6 +13,7 @@ import torch
 
 from .a3c import a3c_losses, n_step_returns
 from .evaluation import spl
+from .invdm import invdm_batch
 from .mgcl import relabel_for_goals
 
 
@@ -109,3 +110,42 @@ def check_spl(fn) -> str:
         want, got = spl(s, l, p), float(fn(np.asarray(s), np.asarray(l), np.asarray(p)))
         assert abs(want - got) < 1e-9, f"case {k}: got {got:.6f}, expected {want:.6f}"
     return f"SPL: all {len(cases)} cases agree with mgvn.evaluation.spl"
+
+
+def _invdm_cases(rng):
+    # one episode of 4 steps ending at step 2, first rollout of the run
+    yield np.array([[0], [2], [1], [0]]), np.array([[0], [0], [1], [0]], bool), np.array([1]), np.array([False]), True
+    # a later rollout: pair 0 takes the last action of the previous rollout; there an episode ended
+    yield np.array([[1, 2], [0, 0], [2, 1]]), np.zeros((3, 2), bool), np.array([2, 0]), np.array([True, False]), False
+    for _ in range(30):
+        T, B = int(rng.integers(1, 7)), int(rng.integers(1, 5))
+        yield (rng.integers(0, 3, (T, B)), rng.random((T, B)) < 0.25, rng.integers(0, 3, B), rng.random(B) < 0.25,
+               bool(rng.random() < 0.3))
+
+
+def check_invdm_pairs(fn) -> str:
+    """``fn(actions (T, B), dones (T, B) bool, prev_action (B,), prev_done (B,) bool, first: bool) -> (labels, valid)``.
+
+    The labels ``(T, B)`` and validity ``(T, B) bool`` of the InvDM pairs
+    ``(x_{t-1}, x_t)`` of one rollout, compared with :func:`mgvn.invdm.invdm_batch`;
+    ``first`` is True in the first rollout of a run (no previous view).
+    """
+    rng = np.random.default_rng(4)
+    for k, (a, d, pa, pd, first) in enumerate(_invdm_cases(rng)):
+        T, B = a.shape
+        feats = torch.randn(T, B, 4)
+        prev_feat = None if first else torch.randn(B, 4)
+        _, _, labels, valid = invdm_batch(feats, torch.tensor(a), torch.tensor(d), prev_feat, torch.tensor(pa),
+                                          torch.tensor(pd))
+        want_l, want_v = labels.numpy(), valid.numpy()
+        got = fn(a.copy(), d.copy(), pa.copy(), pd.copy(), first)
+        got_l, got_v = (np.asarray(x) for x in got)
+        where = (f"case {k}: actions={a.tolist()}, dones={d.astype(int).tolist()}, prev_action={pa.tolist()}, "
+                 f"prev_done={pd.astype(int).tolist()}, first={first}")
+        assert got_v.shape == want_v.shape and got_l.shape == want_l.shape, (
+            f"{where}\nshapes labels {got_l.shape}, valid {got_v.shape}; expected {want_l.shape} for both")
+        assert np.array_equal(got_v.astype(bool), want_v), (
+            f"{where}\nvalid {got_v.astype(int).tolist()}, expected {want_v.astype(int).tolist()}")
+        assert np.array_equal(got_l[want_v], want_l[want_v]), (
+            f"{where}\nlabels of the valid pairs {got_l[want_v].tolist()}, expected {want_l[want_v].tolist()}")
+    return "InvDM pairs: all 32 cases agree with mgvn.invdm.invdm_batch"
