@@ -196,3 +196,119 @@ def curves_by_method(results: Sequence[dict], scene: str, num_goals: int, smooth
         frames = np.array(rs[0]["curve_frames"][:n])[smooth - 1:] if smooth > 1 and n >= smooth else np.array(rs[0]["curve_frames"][:n])
         out[method] = (frames, c)
     return out
+
+
+def smooth_curve(curve: Sequence[float], window: int = 5) -> np.ndarray:
+    """Moving average over ``window`` consecutive 2000-frame windows (``valid`` part only)."""
+    c = np.asarray(curve, dtype=float)
+    if window <= 1 or len(c) < window:
+        return c
+    return np.convolve(c, np.ones(window) / window, mode="valid")
+
+
+def stack_curves(results: Sequence, window: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    """Live runs (:class:`mgvn.a3c.TrainResult`) as ``(frames (T,), values (S, T))`` for plotting.
+
+    Curves are smoothed with :func:`smooth_curve` and cut to the shortest run.
+    """
+    curves = [smooth_curve(r.curve, window) for r in results]
+    n = min(len(c) for c in curves)
+    frames = np.asarray(results[0].curve_frames, dtype=float)
+    frames = frames[len(frames) - len(smooth_curve(results[0].curve, window)):][:n]
+    return frames, np.array([c[:n] for c in curves])
+
+
+# ------------------------------------------------------------------ Fig. 6 analysis
+
+def run_scores(result: dict, tail: float = 0.1) -> dict:
+    """Scalar summaries of one run's curve, in episodes per 2000 frames.
+
+    ``final``: mean over the last ``tail`` of training (the reward reached);
+    ``mean``: mean over all of training (the area under the curve / frames: speed
+    and reward together); ``oracle``: the shortest-path policy on the same goals.
+    """
+    c = np.asarray(result["curve"], dtype=float)
+    n = max(1, int(round(len(c) * tail)))
+    return {"final": float(c[-n:].mean()), "mean": float(c.mean()),
+            "oracle": float(result["final_eval"]["oracle"]["episodes_per_2000_frames"]),
+            "random": float(result["final_eval"]["random"]["episodes_per_2000_frames"])}
+
+
+def cell_scores(results: Sequence[dict]) -> dict:
+    """``(scene, num_goals, method) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds."""
+    groups: dict = {}
+    for r in results:
+        c = r["config"]
+        groups.setdefault((c["scene"], c["num_goals"], c["method"]), []).append(run_scores(r))
+    out = {}
+    for key, rows in groups.items():
+        out[key] = {m: (float(np.mean([x[m] for x in rows])), float(np.std([x[m] for x in rows])), len(rows))
+                    for m in ("final", "mean")}
+        out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
+    return out
+
+
+def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple[int, int, list[str]]:
+    wins, n, notes = 0, 0, []
+    for s, k in scenes_goals:
+        a, b = cells.get((s, k, better)), cells.get((s, k, worse))
+        if a is None or b is None:
+            continue
+        n += 1
+        wins += a[metric][0] > b[metric][0]
+        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}")
+    return wins, n, notes
+
+
+def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
+    """Claims C1-C5 (SPEC §9) against the stored runs.
+
+    Each row: ``claim``, ``measured`` (the numbers compared, mean over seeds of
+    ``metric``), ``verdict`` (``holds``, ``partly``, ``fails`` or ``not measured``).
+    """
+    cells = cell_scores(results)
+    sg = sorted({(s, k) for s, k, _ in cells})
+
+    def verdict(w, n):
+        if n == 0:
+            return "not measured"
+        return "holds" if w == n else ("fails" if w == 0 else "partly")
+
+    rows = []
+    for cid, text, better, worse in (("C1", "A3C+InvDM beats A3C in every scene and goal count", "invdm", "a3c"),
+                                      ("C4", "A3C+MgCl beats A3C everywhere", "mgcl", "a3c")):
+        w, n, notes = _compare(cells, sg, better, worse, metric)
+        rows.append({"claim": cid, "text": text, "measured": f"{w}/{n} cells; " + "; ".join(notes),
+                     "verdict": verdict(w, n)})
+    w1, n1, notes1 = _compare(cells, sg, "invdm+mgcl", "invdm", metric)
+    w2, n2, notes2 = _compare(cells, sg, "invdm+mgcl", "mgcl", metric)
+    rows.append({"claim": "C5", "text": "InvDM+MgCl beats InvDM and MgCl alone in every cell",
+                 "measured": f"vs InvDM {w1}/{n1}: " + "; ".join(notes1) + f" | vs MgCl {w2}/{n2}: " + "; ".join(notes2),
+                 "verdict": verdict(w1 + w2, n1 + n2)})
+
+    def gain(scene, k):
+        a, b = cells.get((scene, k, "invdm")), cells.get((scene, k, "a3c"))
+        if a is None or b is None:
+            return None
+        return (a[metric][0] - b[metric][0]) / max(a["oracle"], 1e-9)
+
+    pairs = [(gain("Kitchen", k), gain("Bathroom", k), k) for k in sorted({k for _, k in sg})]
+    pairs = [(g1, g2, k) for g1, g2, k in pairs if g1 is not None and g2 is not None]
+    w = sum(g1 > g2 for g1, g2, _ in pairs)
+    rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
+                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}" for g1, g2, k in pairs)
+                             or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs))})
+    notes, w, n = [], 0, 0
+    for s in sorted({s for s, _ in sg}):
+        r = {}
+        for m in ("a3c", "invdm"):
+            two, four = cells.get((s, 2, m)), cells.get((s, 4, m))
+            if two and four:
+                r[m] = four[metric][0] / max(two[metric][0], 1e-9)
+        if len(r) == 2:
+            n += 1
+            w += r["a3c"] < r["invdm"]
+            notes.append(f"{s}: 4-goal/2-goal A3C {r['a3c']:.2f}, InvDM {r['invdm']:.2f}")
+    rows.append({"claim": "C3", "text": "going from 2 to 4 goals, A3C drops more than A3C+InvDM",
+                 "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n)})
+    return sorted(rows, key=lambda r: r["claim"])
