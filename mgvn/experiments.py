@@ -30,11 +30,29 @@ from .a3c import METHODS, A3CConfig, NetworkPolicy, train
 from .evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
 from .scenes.graph import load_scene
 
+RESULTS_DIR = Path(__file__).resolve().parent.parent / "results"  # the committed full-budget results
 FIG6_SCENES = ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")
 FIG6_GOALS = (2, 4)
 FIG6_METHODS = tuple(METHODS)
 # Training frames per scene for the stored full-budget grid (see results/fig6/README.md).
 FIG6_FRAMES = {"Bathroom": 300_000, "Bedroom": 600_000, "LivingRoom": 600_000, "Kitchen": 900_000}
+
+
+def _git_state() -> tuple[str | None, bool | None]:
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
+                                timeout=10).stdout.strip() or None
+        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "mgvn"], cwd=root,
+                                    capture_output=True, text=True, timeout=10).stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        commit, dirty = None, None
+    return commit, dirty
+
+
+# The code a process runs is the code it imported: record the commit as of import time,
+# so a result written after later commits still names the code that produced it.
+_COMMIT_AT_IMPORT = _git_state()
 
 
 def provenance() -> dict:
@@ -44,14 +62,7 @@ def provenance() -> dict:
 
     from . import __version__
 
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=10).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "mgvn"], cwd=root,
-                                    capture_output=True, text=True, timeout=10).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        commit, dirty = None, None
+    commit, dirty = _COMMIT_AT_IMPORT
     return {"commit": commit, "library_modified": dirty, "mgvn": __version__, "python": sys.version.split()[0],
             "torch": torch.__version__, "numpy": np.__version__, "gymnasium": gymnasium.__version__,
             "machine": {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count()},

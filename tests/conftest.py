@@ -32,3 +32,4 @@ def any_scene(request, scene):
 
 def pytest_configure(config):
     config.addinivalue_line("markers", "book: builds the whole book at MGVN_BUDGET=smoke (slow)")
+    config.addinivalue_line("markers", "learning: trains an agent to a threshold on a tiny task (about a minute each)")

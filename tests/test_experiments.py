@@ -1,0 +1,67 @@
+"""The resumable grid runner, its result files, and the Fig. 6 claims on constructed results."""
+
+import json
+
+import pytest
+
+from mgvn.a3c import A3CConfig
+from mgvn.experiments import (LocalExecutor, cell_scores, fig6_claims, fig6_grid, load_results, run_grid,
+                              run_name, stack_curves)
+
+
+def _result(scene, k, method, seed, curve, oracle=200.0):
+    return {"config": {"scene": scene, "num_goals": k, "method": method}, "seed": seed, "curve": curve,
+            "curve_frames": [2000 * (i + 1) for i in range(len(curve))],
+            "final_eval": {"oracle": {"episodes_per_2000_frames": oracle},
+                           "random": {"episodes_per_2000_frames": 3.0}}}
+
+
+def test_claims_are_judged_from_the_numbers():
+    rs = []
+    for seed in (0, 1):
+        for k, a3c_level in ((2, 40), (4, 5)):
+            rs.append(_result("Bathroom", k, "a3c", seed, [a3c_level] * 10))
+            rs.append(_result("Bathroom", k, "invdm", seed, [60] * 10))
+            rs.append(_result("Bathroom", k, "mgcl", seed, [30] * 10))  # worse than A3C with 2 goals
+            rs.append(_result("Bathroom", k, "invdm+mgcl", seed, [80] * 10))
+    claims = {c["claim"]: c for c in fig6_claims(rs)}
+    assert claims["C1"]["verdict"] == "holds" and claims["C1"]["measured"].startswith("2/2")
+    assert claims["C4"]["verdict"] == "partly"  # 30 < 40 with 2 goals, 30 > 5 with 4
+    assert claims["C5"]["verdict"] == "holds"
+    assert claims["C3"]["verdict"] == "holds"  # A3C 5/40, InvDM 60/60
+    assert claims["C2"]["verdict"] == "not measured"  # no Kitchen
+    cells = cell_scores(rs)
+    assert cells[("Bathroom", 2, "a3c")]["final"] == (40.0, 0.0, 2)
+
+
+def test_grid_order_puts_seeds_outermost():
+    cfgs = fig6_grid({"Bathroom": 100, "Kitchen": 100}, seeds=(0, 1), scenes=("Bathroom", "Kitchen"))
+    assert len(cfgs) == 2 * 2 * 2 * 4
+    assert {c.seed for c in cfgs[:16]} == {0}
+    with pytest.raises(ValueError):
+        fig6_grid({"Bathroom": 0}, scenes=("Bathroom",))
+
+
+def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path):
+    cfgs = [A3CConfig(scene="Bathroom", num_goals=2, method=m, total_frames=200, num_workers=1,
+                      envs_per_worker=4, checkpoint_every=100) for m in ("a3c", "mgcl")]
+    paths = run_grid(cfgs, tmp_path, LocalExecutor(1), eval_frames=400, eval_episodes_per_goal=2)
+    r = json.loads((tmp_path / f"{run_name(cfgs[0])}.json").read_text())
+    assert r["frames"] >= 200 and len(r["curve"]) == 1 and r["goals"]
+    assert r["config"]["method"] == "a3c" and r["provenance"]["torch"] and "commit" in r["provenance"]
+    assert r["train_wall_time_s"] > 0 and "greedy" in r["final_eval"]
+    assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()
+    before = [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)]
+    run_grid(cfgs, tmp_path, LocalExecutor(1), eval_frames=400, eval_episodes_per_goal=2)
+    assert [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)] == before
+    assert len(load_results(tmp_path)) == 2
+
+
+def test_stack_curves_cuts_to_the_shortest_and_smooths():
+    class R:
+        def __init__(self, n):
+            self.curve = list(range(n))
+            self.curve_frames = [2000 * (i + 1) for i in range(n)]
+
+    frames, values = stack_curves([R(10), R(8)], window=3)
+    assert values.shape == (2, 6) and values[0, 0] == 1.0 and frames[0] == 6000

@@ -1,0 +1,51 @@
+"""It learns: A3C on a tiny room goes from random level to most of the optimum.
+
+Budget (stated in the README and Chapter 2): 150,000 frames on the 48-state
+``small_room(4, 3)`` with 2 goals, 16 environments in total. Measured on this
+2-core machine: the synchronous learner leaves the random level (~18 episodes per
+2000 frames) at ~50k frames and its greedy policy scores ~270 of the oracle's
+~395 at 100k; two asynchronous workers take off at ~70k.
+"""
+
+import dataclasses
+
+import pytest
+
+from mgvn.a3c import A3CConfig, NetworkPolicy, train
+from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
+from mgvn.scenes.graph import build_graph
+from mgvn.scenes.spec import small_room
+
+FRAMES = 150_000
+
+
+@pytest.fixture(scope="module")
+def room():
+    return build_graph(small_room(4, 3, 0))
+
+
+def _check_learned(result, room):
+    goals = result.goals
+    random = evaluate_frames(room, RandomPolicy(), goals, 20_000)
+    oracle = evaluate_frames(room, ShortestPathPolicy(room), goals, 20_000)
+    start = result.curve[:5].mean()
+    learned = max(evaluate_frames(room, NetworkPolicy(result.net, room, greedy), goals, 20_000)
+                  for greedy in (True, False))
+    assert start < 2 * random, f"the run should start at random level: {start:.1f} vs random {random:.1f}"
+    assert learned > 0.5 * oracle, (f"trained policy {learned:.1f} episodes/2000 frames, needs more than half "
+                                    f"the oracle's {oracle:.1f} (random {random:.1f})")
+
+
+BASE = A3CConfig(scene="Small", num_goals=2, method="a3c", total_frames=FRAMES, checkpoint_every=10 ** 9, seed=0)
+
+
+@pytest.mark.learning
+def test_synchronous_learner_learns_the_tiny_task(room):
+    r = train(dataclasses.replace(BASE, num_workers=1, envs_per_worker=16), scene=room, progress=False)
+    _check_learned(r, room)
+
+
+@pytest.mark.learning
+def test_asynchronous_a3c_learns_the_tiny_task(room):
+    r = train(dataclasses.replace(BASE, num_workers=2, envs_per_worker=8), scene=room, progress=False)
+    _check_learned(r, room)
