@@ -282,10 +282,12 @@ class Learner:
         actions = torch.empty(Tm, B, dtype=torch.long)
         rewards = torch.empty(Tm, B)
         dones = torch.empty(Tm, B, dtype=torch.bool)
-        states = np.empty((Tm, B), dtype=np.int64)
         next_states = np.empty((Tm, B), dtype=np.int64)
         goals = np.empty((Tm, B), dtype=np.int64)
         terminated_count, lengths = 0, []
+        # DEVIATION: with envs_per_worker > 1 the rollout is a fixed window of t_max steps that is
+        # not cut at a terminal; the n-step return restarts at the episode boundary instead (same
+        # targets as A3C's, batched over environments so 16 of them fit on 2 cores).
         for t in range(Tm):
             te = clock()
             s = env.state.copy()
@@ -296,12 +298,14 @@ class Learner:
             slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
             logits, value = net.heads(net.h_a(f_s, f_goals[slot]), h)
             a = torch.multinomial(F.softmax(logits.detach(), -1), 1, generator=self.gen).squeeze(-1)
-            states[t], goals[t] = s, env.goal
+            goals[t] = env.goal
             next_states[t] = self.T[torch.from_numpy(s), a].numpy()  # the state reached, before any reset
             ep_steps = env.steps + 1
             te = clock()
             r = env.step(a.numpy())
             t_env += clock() - te
+            # DEVIATION: an episode cut by the step cap (5000 actions, SPEC §1 Interpretation) is
+            # treated as terminal in the returns instead of bootstrapping from its last state.
             done = r.terminated | r.truncated
             terminated_count += int(r.terminated.sum())
             lengths.extend(ep_steps[r.terminated].tolist())
@@ -554,11 +558,14 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
             try:
                 kind, rank, payload = q.get(timeout=1.0)
             except queue_mod.Empty:
-                for r, p in enumerate(procs):
-                    if r not in finished and p.exitcode is not None:
-                        raise RuntimeError(
-                            f"A3C worker {r} died with exit code {p.exitcode} and no report (workers are spawned: "
-                            "a script that starts training needs an `if __name__ == '__main__':` guard)")
+                kind, rank, payload = "idle", -1, None
+            for r, p in enumerate(procs):  # checked every time: another worker's messages must not hide a death
+                silent_exit = kind == "idle" and p.exitcode == 0  # gone, and nothing left in the queue
+                if r not in finished and p.exitcode is not None and (p.exitcode != 0 or silent_exit):
+                    raise RuntimeError(
+                        f"A3C worker {r} died with exit code {p.exitcode} and no report (workers are spawned: "
+                        "a script that starts training needs an `if __name__ == '__main__':` guard)")
+            if kind == "idle":
                 continue
             if kind == "error":
                 raise RuntimeError(f"A3C worker {rank} failed:\n{payload}")

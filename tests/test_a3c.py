@@ -153,3 +153,41 @@ def test_async_workers_train_one_shared_model():
     r = train(dataclasses.replace(TINY, num_workers=2, total_frames=800), progress=False)
     assert r.frames >= 800
     assert sum(r.curve) == r.stats["episodes"]
+
+
+def _children(pid: int) -> list[int]:
+    import os
+
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    if int(f.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        out.append(int(d))
+            except (OSError, IndexError, ValueError):
+                pass
+    return out
+
+
+def test_a_worker_that_dies_stops_the_run_with_an_error_instead_of_hanging():
+    import os
+    import signal
+    import threading
+    import time
+
+    def kill_a_worker():
+        for _ in range(600):
+            time.sleep(0.1)
+            kids = [p for p in _children(os.getpid())
+                    if "spawn" in open(f"/proc/{p}/cmdline").read().replace("\0", " ")]
+            if len(kids) >= 2:
+                time.sleep(1.0)
+                os.kill(kids[0], signal.SIGKILL)
+                return
+
+    threading.Thread(target=kill_a_worker, daemon=True).start()
+    t0 = time.time()
+    with pytest.raises(RuntimeError, match="died with exit code -9"):
+        train(dataclasses.replace(TINY, num_workers=2, total_frames=10 ** 7), progress=False)
+    assert time.time() - t0 < 300
