@@ -79,7 +79,10 @@ class A3CConfig:
     gamma: float = 0.99  # paper Sec. V
     ent_coef: float = 0.01  # beta, paper Sec. V
     value_coef: float = 0.5  # not given in the paper; the A3C default
-    invdm_coef: float = 1.0  # weight of Eq. 5 when InvDM is on; not given in the paper
+    invdm_coef: float = 10.0
+    """Weight of Eq. 5 when InvDM is on; not given in the paper. At 1.0 the InvDM stayed at
+    chance accuracy (0.35) for 300k Bathroom frames: the noisy RL gradients swamp its small
+    early gradient in RMSProp's statistics. At 10 it reaches 0.74 within 500 updates."""
     lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (SPEC §2)
     rmsprop_alpha: float = 0.99  # paper Sec. V
     # DEVIATION: the paper's "exploration rate 0.1" read as RMSProp's epsilon (SPEC §2) damps
