@@ -294,7 +294,7 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     w1, n1, notes1 = _compare(cells, sg, "invdm+mgcl", "invdm", metric)
     w2, n2, notes2 = _compare(cells, sg, "invdm+mgcl", "mgcl", metric)
     rows.append({"claim": "C5", "text": "InvDM+MgCl beats InvDM and MgCl alone in every cell",
-                 "measured": f"vs InvDM {w1}/{n1}: " + "; ".join(notes1) + f" | vs MgCl {w2}/{n2}: " + "; ".join(notes2),
+                 "measured": f"vs InvDM {w1}/{n1}: " + "; ".join(notes1) + f" — vs MgCl {w2}/{n2}: " + "; ".join(notes2),
                  "verdict": verdict(w1 + w2, n1 + n2)})
 
     def gain(scene, k):
