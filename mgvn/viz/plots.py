@@ -45,10 +45,16 @@ HEADING_MARKERS = ("^", ">", "v", "<")  # north, east, south, west
 @contextlib.contextmanager
 def style():
     """The mgvn plot style, as a context (``rcParams`` restored afterwards)."""
-    import matplotlib.pyplot as plt
+    import matplotlib as mpl
 
-    with plt.rc_context(STYLE):
+    # Only the style's own keys are set and restored: plt.rc_context would also restore
+    # ``interactive``, which switches off the notebook's inline display after the first figure.
+    saved = {k: mpl.rcParams[k] for k in STYLE}
+    mpl.rcParams.update(STYLE)
+    try:
         yield
+    finally:
+        mpl.rcParams.update(saved)
 
 
 def agent_color(name: str, index: int = 0):
