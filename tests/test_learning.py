@@ -2,12 +2,14 @@
 
 Budget (stated in the README and Chapter 2): the 48-state ``small_room(4, 3)`` with
 2 goals, 16 environments in total; 150,000 frames for the synchronous learner
-(plain A3C), 200,000 for two asynchronous workers (A3C+MgCl). Measured on this
+(plain A3C), 300,000 for two asynchronous workers of 16 environments each (A3C+MgCl). Measured on this
 2-core machine: the synchronous learner leaves the random level (~18 episodes per
 2000 frames) at ~50k frames and its greedy policy scores ~270 of the oracle's ~395
-at 100k. Plain A3C in two asynchronous workers took off at ~70k frames in one run
-and had not taken off at 150k in another: the asynchronous test uses MgCl, whose
-relabelled successes make the take-off early and reliable.
+at 100k. Asynchronous runs take off at a time that varies from run to run: plain A3C
+(2 x 8 environments) took off at ~70k frames in one run and not by 150k in another;
+A3C+MgCl took off at ~100-120k in three runs (2 x 8 and 2 x 16 environments) and not
+by 200k in a fourth (2 x 8). Hence MgCl, 16 environments per worker (less noisy
+updates) and 300k frames here.
 """
 
 import dataclasses
@@ -50,6 +52,6 @@ def test_synchronous_learner_learns_the_tiny_task(room):
 
 @pytest.mark.learning
 def test_asynchronous_a3c_learns_the_tiny_task(room):
-    cfg = dataclasses.replace(BASE, num_workers=2, envs_per_worker=8, method="mgcl", total_frames=200_000)
+    cfg = dataclasses.replace(BASE, num_workers=2, envs_per_worker=16, method="mgcl", total_frames=300_000)
     r = train(cfg, scene=room, progress=False)
     _check_learned(r, room)
