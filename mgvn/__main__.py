@@ -72,7 +72,7 @@ def main(argv=None) -> int:
     elif a.cmd == "evaluate":
         from .a3c import A3CConfig, load_checkpoint
         from .envs import resolve_goals
-        from .experiments import evaluate_policy
+        from .experiments import _finite, evaluate_policy
         from .nets import MultigoalNet
         from .scenes.graph import load_scene
 
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
         net.load_state_dict(d["model"])
         scene = load_scene(cfg.scene, cfg.scene_seed)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
-        print(json.dumps(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal), indent=1))
+        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal)), indent=1))
     elif a.cmd == "fig6":
         from .experiments import FIG6_FRAMES, LocalExecutor, fig6_grid, run_grid
 
