@@ -200,11 +200,8 @@ def curves_by_method(results: Sequence[dict], scene: str, num_goals: int, smooth
         if not rs:
             continue
         n = min(len(r["curve"]) for r in rs)
-        c = np.array([r["curve"][:n] for r in rs], dtype=float)
-        if smooth > 1 and n >= smooth:
-            kernel = np.ones(smooth) / smooth
-            c = np.array([np.convolve(row, kernel, mode="valid") for row in c])
-        frames = np.array(rs[0]["curve_frames"][:n])[smooth - 1:] if smooth > 1 and n >= smooth else np.array(rs[0]["curve_frames"][:n])
+        c = np.array([smooth_curve(r["curve"][:n], smooth) for r in rs])
+        frames = np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:]
         out[method] = (frames, c)
     return out
 
