@@ -256,15 +256,22 @@ def cell_scores(results: Sequence[dict]) -> dict:
     return out
 
 
+MARGIN = 0.05  # a difference smaller than this fraction of the oracle's score is a tie
+
+
 def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple[int, int, list[str]]:
+    """Cells where ``better`` beats ``worse`` by more than ``MARGIN`` of the oracle (ties do not count)."""
     wins, n, notes = 0, 0, []
     for s, k in scenes_goals:
         a, b = cells.get((s, k, better)), cells.get((s, k, worse))
         if a is None or b is None:
             continue
         n += 1
-        wins += a[metric][0] > b[metric][0]
-        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}")
+        gap = a[metric][0] - b[metric][0]
+        margin = MARGIN * a["oracle"]
+        wins += gap > margin
+        tag = "" if gap > margin else (" (tie)" if abs(gap) <= margin else " (worse)")
+        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}{tag}")
     return wins, n, notes
 
 
@@ -314,6 +321,10 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
             if two and four:
                 r[m] = four[metric][0] / max(two[metric][0], 1e-9)
         if len(r) == 2:
+            two = cells[(s, 2, "invdm")]
+            if two[metric][0] <= MARGIN * two["oracle"]:  # InvDM never learned with 2 goals: nothing can "hold"
+                notes.append(f"{s}: InvDM did not learn with 2 goals ({two[metric][0]:.0f}); inconclusive")
+                continue
             n += 1
             w += r["a3c"] < r["invdm"]
             notes.append(f"{s}: 4-goal/2-goal A3C {r['a3c']:.2f}, InvDM {r['invdm']:.2f}")

@@ -65,3 +65,11 @@ def test_stack_curves_cuts_to_the_shortest_and_smooths():
 
     frames, values = stack_curves([R(10), R(8)], window=3)
     assert values.shape == (2, 6) and values[0, 0] == 1.0 and frames[0] == 6000
+
+
+def test_methods_that_both_stay_at_random_level_are_a_tie_not_a_win():
+    rs = [_result("Bathroom", k, m, 0, [level] * 10)
+          for k in (2, 4) for m, level in (("a3c", 3.0), ("invdm", 3.5))]
+    claims = {c["claim"]: c for c in fig6_claims(rs)}
+    assert claims["C1"]["verdict"] == "fails" and "(tie)" in claims["C1"]["measured"]
+    assert claims["C3"]["verdict"] == "not measured" and "inconclusive" in claims["C3"]["measured"]
