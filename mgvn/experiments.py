@@ -27,6 +27,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from .a3c import METHODS, A3CConfig, NetworkPolicy, train
+from .diagnostics import feature_health
 from .evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
 from .scenes.graph import load_scene
 
@@ -126,7 +127,8 @@ def run_one(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = 20_000, eval
     payload = {"name": run_name(cfg), "config": dataclasses.asdict(cfg), "seed": cfg.seed,
                "goals": res.goals.tolist(), "curve_frames": res.curve_frames.tolist(), "curve": res.curve.tolist(),
                "frames": res.frames, "train_wall_time_s": res.wall_time, "wall_time_s": time.time() - t0,
-               "final_eval": evaluation, "train_stats": stats, "provenance": provenance()}
+               "final_eval": evaluation, "train_stats": stats,
+               "feature_health": feature_health(res.net, scene.observations, res.goals), "provenance": provenance()}
     _write_json_atomic(path, payload)
     if ckpt.exists():
         ckpt.unlink()

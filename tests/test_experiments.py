@@ -50,6 +50,7 @@ def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path)
     assert r["frames"] >= 200 and len(r["curve"]) == 1 and r["goals"]
     assert r["config"]["method"] == "a3c" and r["provenance"]["torch"] and "commit" in r["provenance"]
     assert r["train_wall_time_s"] > 0 and "greedy" in r["final_eval"]
+    assert 0 <= r["feature_health"]["encoder_dead"] <= 1 and r["feature_health"]["policy_max_prob"] >= 1 / 3 - 1e-6
     assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()
     before = [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)]
     run_grid(cfgs, tmp_path, LocalExecutor(1), eval_frames=400, eval_episodes_per_goal=2)
