@@ -515,8 +515,12 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stat
     return frames
 
 
-def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q):
-    """Entry point of an asynchronous actor-learner process."""
+def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q, parent_pid=None):
+    """Entry point of an asynchronous actor-learner process.
+
+    It stops by itself when the training process is gone (killed, say): an orphaned
+    worker would otherwise train a model nobody saves until the frame budget is spent.
+    """
     try:
         torch.set_num_threads(_threads(cfg))
         scene = _scene_from_tables(tables, obs_table.numpy())  # observations stay in shared memory
@@ -525,6 +529,8 @@ def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, 
         learner = Learner(cfg, rank, scene, obs_table, goals, net, opt)
         batch = []
         while not stop.is_set():
+            if parent_pid is not None and os.getppid() != parent_pid:
+                return  # the trainer died: nobody reads the queue any more
             with counter.get_lock():
                 if counter.value >= cfg.total_frames:
                     break
@@ -550,7 +556,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
     stop = ctx.Event()
     q = ctx.Queue()
     tables = _scene_tables(scene)
-    procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q),
+    procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q, os.getpid()),
                          daemon=True) for r in range(cfg.num_workers)]
     for p in procs:
         p.start()

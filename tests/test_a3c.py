@@ -191,3 +191,43 @@ def test_a_worker_that_dies_stops_the_run_with_an_error_instead_of_hanging():
     with pytest.raises(RuntimeError, match="died with exit code -9"):
         train(dataclasses.replace(TINY, num_workers=2, total_frames=10 ** 7), progress=False)
     assert time.time() - t0 < 300
+
+
+def test_workers_stop_when_the_training_process_is_killed(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "train.py"
+    script.write_text(
+        "import dataclasses\n"
+        "from mgvn.a3c import A3CConfig, train\n"
+        "if __name__ == '__main__':\n"
+        f"    cfg = A3CConfig(**{dataclasses.asdict(dataclasses.replace(TINY, num_workers=2, total_frames=10 ** 8))!r})\n"
+        "    train(cfg, progress=False)\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(__import__('pathlib').Path(__file__).parents[1])] + sys.path))
+    proc = subprocess.Popen([sys.executable, str(script)], env=env)
+    try:
+        workers = []
+        for _ in range(1200):
+            time.sleep(0.1)
+            workers = [p for p in _children(proc.pid)
+                       if "spawn_main" in open(f"/proc/{p}/cmdline").read()]
+            if len(workers) >= 2:
+                break
+        assert len(workers) >= 2, "the workers did not start"
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 60
+        alive = workers
+        while alive and time.time() < deadline:
+            time.sleep(0.2)
+            alive = [p for p in alive if os.path.exists(f"/proc/{p}") and
+                     open(f"/proc/{p}/stat").read().rsplit(")", 1)[1].split()[0] != "Z"]
+        assert not alive, f"workers {alive} outlived the killed trainer"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
