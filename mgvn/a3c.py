@@ -171,6 +171,22 @@ def a3c_losses(logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor
     return policy_loss, value_loss, entropy
 
 
+def clip_grad_norm_by_part(net: MultigoalNet, max_norm: float) -> float:
+    """Clip the gradient norm of each part of the network to ``max_norm``; return the total norm.
+
+    The parts are :meth:`MultigoalNet.clip_groups`: the encoder and ``h_a`` (trained by A3C
+    and InvDM), the A3C heads (LSTM, policy, value) and the InvDM head.
+    """
+    # DEVIATION: clipped per part, not over the whole network as in the A3C codes. With InvDM on
+    # (weight 10), its gradient norm is 10-70 against the A3C gradient's 0.01-0.05 on the
+    # Bathroom, so one global clip at 0.5 scaled the A3C heads' gradient by whatever the InvDM
+    # gradient was at that update, and the policy's entropy fell to 0 within 50k frames (Chapter
+    # 3 shows the measurement). Without InvDM the two differ only in the rare updates whose A3C
+    # gradient exceeds the clip (its mean norm was 0.01-0.05 in the same measurement).
+    norms = [torch.nn.utils.clip_grad_norm_(g, max_norm) for g in net.clip_groups().values()]
+    return float(torch.stack([torch.as_tensor(n, dtype=torch.float32) for n in norms]).pow(2).sum().sqrt())
+
+
 # ------------------------------------------------------------------ shared optimizer
 
 class SharedRMSprop:
@@ -353,7 +369,7 @@ class Learner:
         net.zero_grad(set_to_none=False)
         loss.backward()
         t3 = clock()
-        grad_norm = torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+        grad_norm = clip_grad_norm_by_part(net, cfg.max_grad_norm)
         self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
         t4 = clock()
         tm = self.timing

@@ -78,6 +78,12 @@ class MultigoalNet(nn.Module):
         """
         return self.action_predictor(self.h_a(f_prev, f_next))
 
+    def clip_groups(self) -> dict[str, list[nn.Parameter]]:
+        """The parameters by which losses train them: both (encoder, ``h_a``), A3C only, InvDM only."""
+        return {"shared": [*self.encoder.parameters(), *self.fc_a.parameters()],
+                "a3c": [*self.lstm.parameters(), *self.policy.parameters(), *self.value.parameters()],
+                "invdm": list(self.action_predictor.parameters())}
+
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, lstm_state, reset=None):
         """Full step: ``obs, goal: (B, 84, 84, 3) uint8`` -> logits, value, new lstm_state."""
         f_s, f_g = self.encoder(obs), self.encoder(goal)

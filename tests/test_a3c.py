@@ -231,3 +231,22 @@ def test_workers_stop_when_the_training_process_is_killed(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_gradient_clipping_is_per_part_so_invdm_cannot_shrink_the_policy_gradient():
+    from mgvn.a3c import clip_grad_norm_by_part
+
+    net = MultigoalNet()
+    for p in net.parameters():
+        p.grad = torch.zeros_like(p)
+    net.action_predictor[0].weight.grad.fill_(1.0)  # a huge InvDM-head gradient
+    net.policy.weight.grad[0, 0] = 0.3  # a small policy gradient, under the clip
+    net.encoder.fc.bias.grad[:4] = 2.0  # shared part: norm 4
+    n_head = float(net.action_predictor[0].weight.grad.norm())
+    total = clip_grad_norm_by_part(net, 0.5)
+    assert total == pytest.approx((n_head ** 2 + 0.3 ** 2 + 4.0 ** 2) ** 0.5, rel=1e-5)
+    assert float(net.policy.weight.grad[0, 0]) == pytest.approx(0.3)  # untouched
+    assert float(net.action_predictor[0].weight.grad.norm()) == pytest.approx(0.5, rel=1e-5)
+    assert float(net.encoder.fc.bias.grad.norm()) == pytest.approx(0.5, rel=1e-5)
+    groups = net.clip_groups()
+    assert sum(p.numel() for g in groups.values() for p in g) == sum(p.numel() for p in net.parameters())
