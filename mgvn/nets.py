@@ -49,6 +49,22 @@ class MultigoalNet(nn.Module):
         self.policy = nn.Linear(2 * hidden, NUM_ACTIONS)
         self.value = nn.Linear(2 * hidden, 1)
         self.hidden = hidden
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Orthogonal weights and zero biases, as the OpenAI Baselines / SB3 actor-critics.
+
+        Gain sqrt(2) for the ReLU layers, 0.01 for the policy (near-uniform first policy),
+        1 for the value; the LSTM keeps PyTorch's initialisation.
+        """
+        # DEVIATION: the paper does not state its initialisation. With PyTorch's default (Kaiming
+        # uniform, a=sqrt(5)) the encoder's output shrank to ~0.003 and 60-100% of its units died
+        # within 50k frames, and A3C took off on the Bathroom at ~280k frames (one seed) or not
+        # within 300k (another); with this one it took off at ~90k frames in both (Chapter 2).
+        relu = [self.encoder.conv1, self.encoder.conv2, self.encoder.fc, self.fc_a, *self.action_predictor[::2]]
+        for layer, gain in [*((m, 2 ** 0.5) for m in relu), (self.policy, 0.01), (self.value, 1.0)]:
+            nn.init.orthogonal_(layer.weight, gain)
+            nn.init.zeros_(layer.bias)
 
     def initial_state(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
         z = torch.zeros(batch, self.hidden)
