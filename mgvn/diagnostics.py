@@ -2,12 +2,14 @@
 
 A ReLU unit that outputs 0 on every view of the scene is *dead*: no gradient
 reaches its weights again, so what it would have encoded is lost for good. A
-fresh :class:`~mgvn.nets.MultigoalNet` has about 20-30% of its 256 encoder units
-dead on a Bathroom (the views of one room are alike); Chapter 3 shows runs whose
-encoder lost all of them, which is why their InvDM stayed at chance.
+fresh :class:`~mgvn.nets.MultigoalNet` has 14-23% of its 256 encoder units dead on
+the Bathroom (four seeds; the views of one room are alike). Under PyTorch's default
+initialisation training killed 60-100% of them (Chapters 2 and 3).
 """
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import torch
@@ -27,7 +29,9 @@ def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, g
     ``h_a`` (256), their mean activations, and the mean largest action
     probability (1/3 uniform, 1 deterministic).
     """
-    obs = torch.as_tensor(np.asarray(observations))
+    with warnings.catch_warnings():  # a read-only table: nothing here writes to it
+        warnings.simplefilter("ignore", UserWarning)
+        obs = torch.as_tensor(np.asarray(observations))
     goals = torch.as_tensor(np.asarray(goals, dtype=np.int64))
     if obs.ndim != 4 or obs.shape[-1] != 3:
         raise ValueError(f"observations must be (N, H, W, 3), got {tuple(obs.shape)}")
