@@ -250,3 +250,16 @@ def test_gradient_clipping_is_per_part_so_invdm_cannot_shrink_the_policy_gradien
     assert float(net.encoder.fc.bias.grad.norm()) == pytest.approx(0.5, rel=1e-5)
     groups = net.clip_groups()
     assert sum(p.numel() for g in groups.values() for p in g) == sum(p.numel() for p in net.parameters())
+
+
+def test_initialisation_is_orthogonal_with_a_near_uniform_first_policy():
+    torch.manual_seed(0)
+    net = MultigoalNet()
+    w = net.encoder.fc.weight  # (256, 2592): orthogonal rows, scaled by sqrt(2)
+    np.testing.assert_allclose((w @ w.T).detach().numpy(), 2.0 * np.eye(256), atol=1e-4)
+    assert float(net.encoder.fc.bias.abs().max()) == 0.0 and float(net.policy.bias.abs().max()) == 0.0
+    assert float(net.policy.weight.norm(dim=1).max()) == pytest.approx(0.01, rel=1e-4)
+    obs = torch.randint(0, 256, (8, 84, 84, 3), dtype=torch.uint8)
+    logits, value, _ = net(obs, obs.flip(0), net.initial_state(8))
+    p = torch.softmax(logits, -1)
+    assert float((p - 1 / 3).abs().max()) < 0.05
