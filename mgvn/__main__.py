@@ -24,6 +24,9 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rmsprop-eps", type=float, default=d.rmsprop_eps)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
+    p.add_argument("--invdm-coef", type=float, default=d.invdm_coef, help="weight of the InvDM loss (Eq. 5)")
+    p.add_argument("--init", default=d.init, choices=["orthogonal", "pytorch"], help="network initialisation")
+    p.add_argument("--global-clip", action="store_true", help="clip the whole gradient at once, not per part")
 
 
 def _config(a) -> "A3CConfig":
@@ -31,7 +34,8 @@ def _config(a) -> "A3CConfig":
 
     return A3CConfig(scene=a.scene, scene_seed=a.scene_seed, num_goals=a.num_goals, method=a.method,
                      total_frames=a.frames, num_workers=a.workers, envs_per_worker=a.envs_per_worker, lr=a.lr,
-                     rmsprop_eps=a.rmsprop_eps, seed=a.seed, checkpoint_every=a.checkpoint_every)
+                     rmsprop_eps=a.rmsprop_eps, seed=a.seed, checkpoint_every=a.checkpoint_every,
+                     invdm_coef=a.invdm_coef, init=a.init, clip_per_part=not a.global_clip)
 
 
 def main(argv=None) -> int:
@@ -56,6 +60,11 @@ def main(argv=None) -> int:
     g.add_argument("--parallel", type=int, default=1, help="runs at once (local processes)")
     g.add_argument("--workers", type=int, default=2)
     g.add_argument("--envs-per-worker", type=int, default=8)
+    h = sub.add_parser("diagnose", help="train one agent and trace its features' health (one JSON file)")
+    _add_config_args(h)
+    h.add_argument("--every", type=int, default=8000, help="frames between rows of the trace")
+    h.add_argument("--out", default="results/diagnostics")
+    h.add_argument("--name", default=None, help="file name without .json (default: from the configuration)")
     s = sub.add_parser("scene", help="build (and cache) a scene and print its summary")
     s.add_argument("category")
     s.add_argument("--seed", type=int, default=0)
@@ -100,6 +109,22 @@ def main(argv=None) -> int:
                          envs_per_worker=a.envs_per_worker, **kw)
         paths = run_grid(cfgs, a.out, LocalExecutor(a.parallel))
         print(f"{len(paths)} results in {a.out}")
+    elif a.cmd == "diagnose":
+        import time
+
+        from .diagnostics import trace_training
+        from .experiments import _write_json_atomic, provenance, run_name
+
+        cfg = _config(a)
+        cfg.validate()
+        name = a.name or (f"{run_name(cfg)}_{cfg.init}-init_" + ("per-part" if cfg.clip_per_part else "global") +
+                          f"-clip_invdm{cfg.invdm_coef:g}")
+        t0 = time.time()
+        rows = trace_training(cfg, a.every, progress=True)
+        path = Path(a.out) / f"{name}.json"
+        _write_json_atomic(path, {"name": name, "config": dataclasses.asdict(cfg), "every_frames": a.every,
+                                  "trace": rows, "wall_time_s": time.time() - t0, "provenance": provenance()})
+        print(f"trace of {len(rows)} rows in {path}")
     elif a.cmd == "scene":
         from .scenes.graph import load_scene
 

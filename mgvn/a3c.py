@@ -80,9 +80,9 @@ class A3CConfig:
     ent_coef: float = 0.01  # beta, paper Sec. V
     value_coef: float = 0.5  # not given in the paper; the A3C default
     invdm_coef: float = 10.0
-    """Weight of Eq. 5 when InvDM is on; not given in the paper. At 1.0 the InvDM stayed at
-    chance accuracy (0.35) for 300k Bathroom frames: the noisy RL gradients swamp its small
-    early gradient in RMSProp's statistics. At 10 it reaches 0.74 within 500 updates."""
+    """Weight of Eq. 5 when InvDM is on; not given in the paper. Chosen under PyTorch's default
+    initialisation, where at 1.0 the encoder died and the InvDM stayed at chance accuracy
+    (0.35) for 300k Bathroom frames (book chapter 3); not swept again since."""
     lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (SPEC §2)
     rmsprop_alpha: float = 0.99  # paper Sec. V
     # DEVIATION: the paper's "exploration rate 0.1" read as RMSProp's epsilon (SPEC §2) damps
@@ -92,6 +92,11 @@ class A3CConfig:
     eps_inside_sqrt: bool = False
     """TensorFlow's RMSProp adds epsilon inside the square root; PyTorch's outside."""
     max_grad_norm: float = 0.5
+    clip_per_part: bool = True
+    """Clip each part of the network on its own (:func:`clip_grad_norm_by_part`); False clips
+    the whole gradient at once, as the A3C codes do."""
+    init: str = "orthogonal"
+    """``MultigoalNet`` initialisation: ``orthogonal`` or ``pytorch`` (each layer's default)."""
     seed: int = 0
     threads_per_worker: int = 0
     """torch threads in each learner; 0 = cores // num_workers."""
@@ -128,6 +133,8 @@ class A3CConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 problems.append(f"{name} must be a positive integer, got {v!r}")
+        if self.init not in MultigoalNet.INITS:
+            problems.append(f"unknown init {self.init!r} (choose one of {', '.join(MultigoalNet.INITS)})")
         if not 0 < self.gamma <= 1:
             problems.append(f"gamma must be in (0, 1], got {self.gamma}")
         if not 0 < self.rmsprop_alpha < 1:
@@ -369,7 +376,10 @@ class Learner:
         net.zero_grad(set_to_none=False)
         loss.backward()
         t3 = clock()
-        grad_norm = clip_grad_norm_by_part(net, cfg.max_grad_norm)
+        if cfg.clip_per_part:
+            grad_norm = clip_grad_norm_by_part(net, cfg.max_grad_norm)
+        else:
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm))
         self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
         t4 = clock()
         tm = self.timing
@@ -453,17 +463,22 @@ def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
 
 
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
-          scene: SceneGraph | None = None) -> TrainResult:
+          scene: SceneGraph | None = None, callback=None) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.scene``; resume from ``checkpoint`` if it exists.
 
     With ``cfg.num_workers == 1`` the learner runs in this process and the run
     is bit-reproducible for a fixed seed (also across a resume). With more,
     workers are separate processes updating one shared model asynchronously
     (A3C; not bit-reproducible).
+
+    ``callback(frames, stats, net)``, if given, is called in this process after
+    every update (asynchronous: as the workers' statistics arrive) with the
+    frames so far, that update's statistics and the shared network. It must not
+    modify the network.
     """
     scene, goals = _prepare(cfg, scene)
     torch.manual_seed(cfg.seed)
-    net = MultigoalNet()
+    net = MultigoalNet(init=cfg.init)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
     ckpt = Path(checkpoint) if checkpoint else None
@@ -471,7 +486,10 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         d = load_checkpoint(ckpt)
         saved = json.loads(d["config"])
         mine = dataclasses.asdict(cfg)
-        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every") and json.dumps(mine[k]) != json.dumps(saved.get(k))}
+        defaults = dataclasses.asdict(A3CConfig())
+        # a field added after the checkpoint was written counts as its default value
+        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every")
+                and json.dumps(mine[k]) != json.dumps(saved.get(k, defaults[k]))}
         if diff:
             raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
         net.load_state_dict(d["model"])
@@ -487,9 +505,10 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     bar = _Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     try:
         if cfg.num_workers == 1:
-            frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar)
+            frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
+                               callback)
         else:
-            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar)
+            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback)
     finally:
         bar.close()
     return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, time.time() - start_time, stats)
@@ -512,7 +531,8 @@ def _accumulate(stats: dict, s: dict) -> None:
         stats[k] = s[k]
 
 
-def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar) -> int:
+def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
+              callback=None) -> int:
     torch.set_num_threads(_threads(cfg))
     opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
     learner = Learner(cfg, 0, scene, obs_table, goals, net, opt)
@@ -525,6 +545,8 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stat
         _record(curve, frames, s["episodes"])
         _accumulate(stats, s)
         bar.update(s["frames"], curve)
+        if callback is not None:
+            callback(frames, s, net)
         if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
             _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict())
             next_ckpt += cfg.checkpoint_every
@@ -565,7 +587,7 @@ def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, 
         q.put(("error", rank, traceback.format_exc()))
 
 
-def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar) -> int:
+def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback=None) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
     counter = ctx.Value("q", frames)
@@ -602,6 +624,8 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                 _accumulate(stats, s)
                 bar.update(s["frames"], curve)
                 frames = max(frames, s["frames_after"])
+                if callback is not None:
+                    callback(frames, s, net)
             if ckpt is not None and frames >= next_ckpt:
                 _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg)
                 next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every

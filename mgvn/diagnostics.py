@@ -47,3 +47,38 @@ def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, g
             "h_a_dead": float((h_a > 0).any(0).logical_not().float().mean()),
             "encoder_mean": float(f.mean()), "h_a_mean": float(h_a.mean()),
             "policy_max_prob": float(torch.softmax(logits, -1).max(-1).values.mean())}
+
+
+def trace_training(cfg, every_frames: int = 8000, scene=None, progress: bool = False) -> list[dict]:
+    """Train ``cfg`` (an :class:`~mgvn.a3c.A3CConfig`) and record the network's health as it goes.
+
+    Every ``every_frames`` frames one row: the frames so far, episodes per 2000
+    frames over the window, the window's mean policy entropy (per sample, in nats;
+    ln 3 = 1.099 is uniform), mean gradient norm before clipping, mean InvDM
+    accuracy (None without InvDM), and :func:`feature_health` of the shared network
+    over every view of the scene.
+    """
+    from .a3c import _prepare, train
+
+    if not isinstance(every_frames, int) or every_frames < 1:
+        raise ValueError(f"every_frames must be a positive integer, got {every_frames!r}")
+    scene, goals = _prepare(cfg, scene)
+    rows: list[dict] = []
+    window = {"start": 0, "episodes": 0, "entropy": [], "grad_norm": [], "invdm_acc": []}
+
+    def record(frames, s, net):
+        window["episodes"] += s["episodes"]
+        window["entropy"].append(s["entropy"])
+        window["grad_norm"].append(s["grad_norm"])
+        if s.get("invdm_acc") is not None and s["invdm_acc"] == s["invdm_acc"]:
+            window["invdm_acc"].append(s["invdm_acc"])
+        if frames - window["start"] >= every_frames or frames >= cfg.total_frames:
+            n = frames - window["start"]
+            rows.append({"frames": int(frames), "episodes_per_2000_frames": 2000 * window["episodes"] / n,
+                         "entropy": float(np.mean(window["entropy"])), "grad_norm": float(np.mean(window["grad_norm"])),
+                         "invdm_acc": float(np.mean(window["invdm_acc"])) if window["invdm_acc"] else None,
+                         **feature_health(net, scene.observations, goals)})
+            window.update(start=frames, episodes=0, entropy=[], grad_norm=[], invdm_acc=[])
+
+    train(cfg, progress=progress, scene=scene, callback=record)
+    return rows

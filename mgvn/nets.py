@@ -40,8 +40,12 @@ class Encoder(nn.Module):
 class MultigoalNet(nn.Module):
     """Fig. 2. Call the parts separately so that acting, MgCl and InvDM reuse features."""
 
-    def __init__(self, feature_dim: int = 256, hidden: int = 256):
+    INITS = ("orthogonal", "pytorch")
+
+    def __init__(self, feature_dim: int = 256, hidden: int = 256, init: str = "orthogonal"):
         super().__init__()
+        if init not in self.INITS:
+            raise ValueError(f"unknown init {init!r} (choose one of {', '.join(self.INITS)})")
         self.encoder = Encoder(feature_dim)
         self.fc_a = nn.Linear(2 * feature_dim, hidden)
         self.action_predictor = nn.Sequential(nn.Linear(hidden, 64), nn.ReLU(), nn.Linear(64, NUM_ACTIONS))
@@ -49,7 +53,8 @@ class MultigoalNet(nn.Module):
         self.policy = nn.Linear(2 * hidden, NUM_ACTIONS)
         self.value = nn.Linear(2 * hidden, 1)
         self.hidden = hidden
-        self.reset_parameters()
+        if init == "orthogonal":  # "pytorch" keeps each layer's own default initialisation
+            self.reset_parameters()
 
     def reset_parameters(self) -> None:
         """Orthogonal weights and zero biases, as the OpenAI Baselines / SB3 actor-critics.

@@ -263,3 +263,29 @@ def test_initialisation_is_orthogonal_with_a_near_uniform_first_policy():
     logits, value, _ = net(obs, obs.flip(0), net.initial_state(8))
     p = torch.softmax(logits, -1)
     assert float((p - 1 / 3).abs().max()) < 0.05
+
+
+def test_init_choice_is_checked_and_pytorch_init_keeps_layer_defaults():
+    with pytest.raises(ValueError, match="init"):
+        A3CConfig(init="xavier").validate()
+    with pytest.raises(ValueError, match="init"):
+        MultigoalNet(init="xavier")
+    torch.manual_seed(0)
+    assert float(MultigoalNet(init="pytorch").encoder.fc.bias.abs().max()) > 0  # default: uniform biases
+
+
+def test_a_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path):
+    import json as _json
+
+    ckpt = tmp_path / "run.pt"
+    cfg = dataclasses.replace(TINY, total_frames=200)
+    train(cfg, checkpoint=ckpt, progress=False)
+    d = torch.load(ckpt, weights_only=True)
+    saved = _json.loads(d["config"])
+    del saved["init"], saved["clip_per_part"]  # as written by an older mgvn
+    d["config"] = _json.dumps(saved)
+    torch.save(d, ckpt)
+    r = train(dataclasses.replace(cfg, total_frames=400), checkpoint=ckpt, progress=False)
+    assert r.frames >= 400
+    with pytest.raises(ValueError, match="init"):
+        train(dataclasses.replace(cfg, total_frames=600, init="pytorch"), checkpoint=ckpt, progress=False)

@@ -49,3 +49,41 @@ def test_bad_goals_are_refused():
         feature_health(net, _views(4), [4])
     with pytest.raises(ValueError, match="observations"):
         feature_health(net, np.zeros((4, 84, 84), np.uint8), [0])
+
+
+def test_trace_training_records_one_row_per_window(tmp_path):
+    from mgvn.a3c import A3CConfig
+    from mgvn.diagnostics import trace_training
+    from mgvn.scenes.graph import build_graph
+    from mgvn.scenes.spec import small_room
+
+    room = build_graph(small_room(4, 3, 0))
+    cfg = A3CConfig(scene="Small", num_goals=2, method="invdm", num_workers=1, envs_per_worker=4,
+                    total_frames=400, checkpoint_every=10 ** 9)
+    rows = trace_training(cfg, every_frames=200, scene=room)
+    assert [r["frames"] for r in rows] == [200, 400]
+    assert all(0 <= r["invdm_acc"] <= 1 and 0 < r["entropy"] <= np.log(3) + 1e-6 for r in rows)
+    assert {"encoder_dead", "h_a_dead", "grad_norm", "episodes_per_2000_frames"} <= set(rows[0])
+    a3c = trace_training(dataclasses_replace(cfg, method="a3c"), every_frames=400, scene=room)
+    assert len(a3c) == 1 and a3c[0]["invdm_acc"] is None
+    with pytest.raises(ValueError, match="every_frames"):
+        trace_training(cfg, every_frames=0, scene=room)
+
+
+def dataclasses_replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def test_diagnose_command_writes_a_trace_with_provenance(tmp_path):
+    import json
+
+    from mgvn.__main__ import main
+
+    assert main(["diagnose", "--scene", "Bathroom", "--method", "a3c", "--frames", "160", "--workers", "1",
+                 "--envs-per-worker", "4", "--every", "80", "--init", "pytorch", "--global-clip",
+                 "--out", str(tmp_path), "--name", "t"]) == 0
+    d = json.loads((tmp_path / "t.json").read_text())
+    assert len(d["trace"]) == 2 and d["config"]["init"] == "pytorch" and not d["config"]["clip_per_part"]
+    assert d["provenance"]["torch"]
