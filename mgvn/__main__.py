@@ -27,6 +27,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--invdm-coef", type=float, default=d.invdm_coef, help="weight of the InvDM loss (Eq. 5)")
     p.add_argument("--init", default=d.init, choices=["orthogonal", "pytorch"], help="network initialisation")
     p.add_argument("--global-clip", action="store_true", help="clip the whole gradient at once, not per part")
+    p.add_argument("--threads", type=int, default=d.threads_per_worker, help="torch threads per worker (0: cores / workers)")
 
 
 def _config(a) -> "A3CConfig":
@@ -35,7 +36,8 @@ def _config(a) -> "A3CConfig":
     return A3CConfig(scene=a.scene, scene_seed=a.scene_seed, num_goals=a.num_goals, method=a.method,
                      total_frames=a.frames, num_workers=a.workers, envs_per_worker=a.envs_per_worker, lr=a.lr,
                      rmsprop_eps=a.rmsprop_eps, seed=a.seed, checkpoint_every=a.checkpoint_every,
-                     invdm_coef=a.invdm_coef, init=a.init, clip_per_part=not a.global_clip)
+                     invdm_coef=a.invdm_coef, init=a.init, clip_per_part=not a.global_clip,
+                     threads_per_worker=a.threads)
 
 
 def main(argv=None) -> int:

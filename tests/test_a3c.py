@@ -257,8 +257,8 @@ def test_initialisation_is_orthogonal_with_a_near_uniform_first_policy():
     net = MultigoalNet()
     w = net.encoder.fc.weight  # (256, 2592): orthogonal rows, scaled by sqrt(2)
     np.testing.assert_allclose((w @ w.T).detach().numpy(), 2.0 * np.eye(256), atol=1e-4)
-    assert float(net.encoder.fc.bias.abs().max()) == 0.0 and float(net.policy.bias.abs().max()) == 0.0
-    assert float(net.policy.weight.norm(dim=1).max()) == pytest.approx(0.01, rel=1e-4)
+    assert float(net.encoder.fc.bias.detach().abs().max()) == 0.0 and float(net.policy.bias.detach().abs().max()) == 0.0
+    assert float(net.policy.weight.detach().norm(dim=1).max()) == pytest.approx(0.01, rel=1e-4)
     obs = torch.randint(0, 256, (8, 84, 84, 3), dtype=torch.uint8)
     logits, value, _ = net(obs, obs.flip(0), net.initial_state(8))
     p = torch.softmax(logits, -1)
