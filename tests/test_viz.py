@@ -348,3 +348,20 @@ def test_explorer_probabilities_of_a_recurrent_policy(bathroom):
     assert ep.length > 0
     # the probability of each action taken is 1: probs line up with the memory act used
     assert np.all(ep.probs[np.arange(ep.length), ep.actions] == 1.0)
+
+
+def test_health_traces_draws_one_line_per_run_and_skips_missing_values():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mgvn.viz.plots import health_traces
+
+    rows = [{"frames": 8000 * i, "entropy": 1.0 - 0.1 * i, "invdm_acc": None, "encoder_dead": 0.2} for i in range(1, 5)]
+    fig = health_traces({"a": rows, "b": rows[:2]}, keys=("entropy", "invdm_acc"))
+    ent, acc = fig.axes
+    assert [len(line.get_xdata()) for line in ent.get_lines()] == [4, 2]
+    assert acc.get_lines() == []
+    import pytest
+
+    with pytest.raises(ValueError, match="unknown"):
+        health_traces({"a": rows}, keys=("loss",))

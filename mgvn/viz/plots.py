@@ -105,6 +105,40 @@ def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None
     return fig
 
 
+HEALTH_LABELS = {"episodes_per_2000_frames": "episodes per 2000 frames", "entropy": "policy entropy (nats)",
+                 "encoder_dead": "dead encoder units (fraction)", "h_a_dead": "dead h_a units (fraction)",
+                 "encoder_mean": "mean encoder output", "grad_norm": "gradient norm (before clipping)",
+                 "invdm_acc": "InvDM accuracy", "policy_max_prob": "largest action probability"}
+
+
+def health_traces(traces: Mapping[str, Sequence[Mapping]],
+                  keys: Sequence[str] = ("episodes_per_2000_frames", "entropy", "encoder_dead")):
+    """One panel per statistic of :func:`mgvn.diagnostics.trace_training`, one line per run.
+
+    ``traces``: ``label -> rows`` (each row a dict with ``frames`` and the ``keys``;
+    a ``None`` value, e.g. the InvDM accuracy of a run without InvDM, is skipped).
+    """
+    import matplotlib.pyplot as plt
+
+    unknown = [k for k in keys if k not in HEALTH_LABELS]
+    if unknown:
+        raise ValueError(f"unknown statistics {unknown} (choose from {', '.join(HEALTH_LABELS)})")
+    with style():
+        fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
+        for ax, key in zip(axes[0], keys):
+            for k, (label, rows) in enumerate(traces.items()):
+                pts = [(r["frames"], r[key]) for r in rows if r.get(key) is not None]
+                if pts:
+                    x, y = zip(*pts)
+                    ax.plot(x, y, color=plt.get_cmap("tab10")(k % 10), label=label)
+            ax.set_xlabel("training frames")
+            ax.set_title(HEALTH_LABELS[key], fontsize=10)
+            ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
+        axes[0][0].legend(loc="best", fontsize=8)
+        fig.tight_layout()
+    return fig
+
+
 def _furniture_patches(ax, spec):
     import matplotlib.patches as mpatches
 
