@@ -190,6 +190,16 @@ def load_results(out_dir: str | Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(Path(out_dir).glob("*.json"))]
 
 
+def complete_curve(result: dict) -> np.ndarray:
+    """A stored run's curve without a last, partly filled 2000-frame window.
+
+    Asynchronous workers may overshoot the frame budget by a rollout or two; the
+    window those frames open holds only a few of them and would read as a collapse.
+    """
+    c = np.asarray(result["curve"], dtype=float)
+    return c[:max(1, min(len(c), int(result.get("frames", 2000 * len(c))) // 2000))]
+
+
 def curves_by_method(results: Sequence[dict], scene: str, num_goals: int, smooth: int = 5) -> dict:
     """``method -> (frames (T,), curves (S, T))`` for one Fig. 6 panel, truncated to the shortest run.
 
@@ -201,8 +211,8 @@ def curves_by_method(results: Sequence[dict], scene: str, num_goals: int, smooth
               and r["config"]["method"] == method]
         if not rs:
             continue
-        n = min(len(r["curve"]) for r in rs)
-        c = np.array([smooth_curve(r["curve"][:n], smooth) for r in rs])
+        n = min(len(complete_curve(r)) for r in rs)
+        c = np.array([smooth_curve(complete_curve(r)[:n], smooth) for r in rs])
         frames = np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:]
         out[method] = (frames, c)
     return out
@@ -237,7 +247,7 @@ def run_scores(result: dict, tail: float = 0.1) -> dict:
     ``mean``: mean over all of training (the area under the curve / frames: speed
     and reward together); ``oracle``: the shortest-path policy on the same goals.
     """
-    c = np.asarray(result["curve"], dtype=float)
+    c = complete_curve(result)
     n = max(1, int(round(len(c) * tail)))
     return {"final": float(c[-n:].mean()), "mean": float(c.mean()),
             "oracle": float(result["final_eval"]["oracle"]["episodes_per_2000_frames"]),

@@ -74,3 +74,16 @@ def test_methods_that_both_stay_at_random_level_are_a_tie_not_a_win():
     claims = {c["claim"]: c for c in fig6_claims(rs)}
     assert claims["C1"]["verdict"] == "fails" and "(tie)" in claims["C1"]["measured"]
     assert claims["C3"]["verdict"] == "not measured" and "inconclusive" in claims["C3"]["measured"]
+
+
+def test_a_partly_filled_last_window_is_left_out_of_scores_and_curves():
+    from mgvn.experiments import complete_curve, curves_by_method, run_scores
+
+    r = {"curve": [10, 10, 10, 1], "frames": 6080, "curve_frames": [2000, 4000, 6000, 8000],
+         "config": {"scene": "Bathroom", "num_goals": 2, "method": "a3c"},
+         "final_eval": {"oracle": {"episodes_per_2000_frames": 50.0}, "random": {"episodes_per_2000_frames": 2.0}}}
+    assert complete_curve(r).tolist() == [10, 10, 10]
+    assert run_scores(r, tail=0.34)["final"] == 10.0 and run_scores(r)["mean"] == 10.0
+    frames, c = curves_by_method([r], "Bathroom", 2, smooth=1)["a3c"]
+    assert frames.tolist() == [2000, 4000, 6000] and c.tolist() == [[10, 10, 10]]
+    assert complete_curve({"curve": [3, 4], "frames": 4000}).tolist() == [3, 4]
