@@ -120,7 +120,7 @@ def main(argv=None) -> int:
         cfg = _config(a)
         cfg.validate()
         name = a.name or (f"{run_name(cfg)}_{cfg.init}-init_" + ("per-part" if cfg.clip_per_part else "global") +
-                          f"-clip_invdm{cfg.invdm_coef:g}")
+                          "-clip" + (f"_invdm{cfg.invdm_coef:g}" if cfg.use_invdm else ""))
         t0 = time.time()
         rows = trace_training(cfg, a.every, progress=True)
         path = Path(a.out) / f"{name}.json"
