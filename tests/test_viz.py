@@ -358,7 +358,7 @@ def test_health_traces_draws_one_line_per_run_and_skips_missing_values():
 
     rows = [{"frames": 8000 * i, "entropy": 1.0 - 0.1 * i, "invdm_acc": None, "encoder_dead": 0.2} for i in range(1, 5)]
     fig = health_traces({"a": rows, "b": rows[:2]}, keys=("entropy", "invdm_acc"))
-    ent, acc = fig.axes
+    ent, acc = fig.axes[:2]
     assert [len(line.get_xdata()) for line in ent.get_lines()] == [4, 2]
     assert acc.get_lines() == []
     import pytest

@@ -124,8 +124,12 @@ def health_traces(traces: Mapping[str, Sequence[Mapping]],
     if unknown:
         raise ValueError(f"unknown statistics {unknown} (choose from {', '.join(HEALTH_LABELS)})")
     with style():
-        fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4), squeeze=False)
-        for ax, key in zip(axes[0], keys):
+        ncol = 2 if len(keys) > 2 else len(keys)
+        nrow = -(-len(keys) // ncol)
+        fig, axes = plt.subplots(nrow, ncol, figsize=(5.2 * ncol, 3.0 * nrow + 0.8), squeeze=False)
+        for ax in axes.flat[len(keys):]:
+            ax.axis("off")
+        for ax, key in zip(axes.flat, keys):
             for k, (label, rows) in enumerate(traces.items()):
                 pts = [(r["frames"], r[key]) for r in rows if r.get(key) is not None]
                 if pts:
@@ -134,8 +138,9 @@ def health_traces(traces: Mapping[str, Sequence[Mapping]],
             ax.set_xlabel("training frames")
             ax.set_title(HEALTH_LABELS[key], fontsize=10)
             ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
-        axes[0][0].legend(loc="best", fontsize=8)
-        fig.tight_layout()
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        fig.tight_layout(rect=(0, 0.06 + 0.02 * len(traces) / 2, 1, 1))
+        fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
     return fig
 
 
