@@ -1,15 +1,14 @@
 """It learns: A3C on a tiny room goes from random level to most of the optimum.
 
 Budget (stated in the README and Chapter 2): the 48-state ``small_room(4, 3)`` with
-2 goals, 16 environments in total; 150,000 frames for the synchronous learner
-(plain A3C), 300,000 for two asynchronous workers of 16 environments each (A3C+MgCl). Measured on this
-2-core machine: the synchronous learner leaves the random level (~18 episodes per
-2000 frames) at ~50k frames and its greedy policy scores ~270 of the oracle's ~395
-at 100k. Asynchronous runs take off at a time that varies from run to run: plain A3C
-(2 x 8 environments) took off at ~70k frames in one run and not by 150k in another;
-A3C+MgCl took off at ~100-120k in three runs (2 x 8 and 2 x 16 environments) and not
-by 200k in a fourth (2 x 8). Hence MgCl, 16 environments per worker (less noisy
-updates) and 300k frames here.
+2 goals, plain A3C with 16 environments in total; 100,000 frames for the synchronous
+learner (1 x 16 environments), 120,000 for two asynchronous workers (2 x 8). Measured
+on this 2-core machine over 150,000-frame runs: the synchronous learner (seed 0) left
+the random level (~18 episodes per 2000 frames) at ~35k frames and its greedy policy
+scored 371 of the oracle's ~395; the asynchronous A3C took off at 30-50k frames in
+each of three seeds, with greedy policies scoring 392-395. (Under PyTorch's default
+initialisation, before the orthogonal one, asynchronous take-off varied from ~70k
+frames to not within 200k.)
 """
 
 import dataclasses
@@ -21,7 +20,7 @@ from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.scenes.graph import build_graph
 from mgvn.scenes.spec import small_room
 
-FRAMES = 150_000
+FRAMES = 100_000
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +51,6 @@ def test_synchronous_learner_learns_the_tiny_task(room):
 
 @pytest.mark.learning
 def test_asynchronous_a3c_learns_the_tiny_task(room):
-    cfg = dataclasses.replace(BASE, num_workers=2, envs_per_worker=16, method="mgcl", total_frames=300_000)
+    cfg = dataclasses.replace(BASE, num_workers=2, envs_per_worker=8, total_frames=120_000)
     r = train(cfg, scene=room, progress=False)
     _check_learned(r, room)
