@@ -325,21 +325,23 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
                  "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}" for g1, g2, k in pairs)
                              or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs))})
+    # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. It holds
+    # where A3C drops by more than MARGIN and A3C+InvDM drops less, by more than MARGIN.
     notes, w, n = [], 0, 0
     for s in sorted({s for s, _ in sg}):
-        r = {}
+        drop = {}
         for m in ("a3c", "invdm"):
             two, four = cells.get((s, 2, m)), cells.get((s, 4, m))
             if two and four:
-                r[m] = four[metric][0] / max(two[metric][0], 1e-9)
-        if len(r) == 2:
+                drop[m] = two[metric][0] / max(two["oracle"], 1e-9) - four[metric][0] / max(four["oracle"], 1e-9)
+        if len(drop) == 2:
             two = cells[(s, 2, "invdm")]
             if two[metric][0] <= MARGIN * two["oracle"]:  # InvDM never learned with 2 goals: nothing can "hold"
                 notes.append(f"{s}: InvDM did not learn with 2 goals ({two[metric][0]:.0f}); inconclusive")
                 continue
             n += 1
-            w += r["a3c"] < r["invdm"]
-            notes.append(f"{s}: 4-goal/2-goal A3C {r['a3c']:.2f}, InvDM {r['invdm']:.2f}")
+            w += drop["a3c"] > MARGIN and drop["a3c"] - drop["invdm"] > MARGIN
+            notes.append(f"{s}: drop from 2 to 4 goals, per oracle: A3C {drop['a3c']:.2f}, InvDM {drop['invdm']:.2f}")
     rows.append({"claim": "C3", "text": "going from 2 to 4 goals, A3C drops more than A3C+InvDM",
                  "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n)})
     return sorted(rows, key=lambda r: r["claim"])

@@ -87,3 +87,12 @@ def test_a_partly_filled_last_window_is_left_out_of_scores_and_curves():
     frames, c = curves_by_method([r], "Bathroom", 2, smooth=1)["a3c"]
     assert frames.tolist() == [2000, 4000, 6000] and c.tolist() == [[10, 10, 10]]
     assert complete_curve({"curve": [3, 4], "frames": 4000}).tolist() == [3, 4]
+
+
+def test_c3_fails_when_invdm_drops_as_much_as_a3c():
+    # both fall from a good 2-goal level to the random level with 4 goals (as measured on the Bathroom)
+    rs = [_result("Bathroom", 2, "a3c", 0, [91] * 10, oracle=250.0), _result("Bathroom", 4, "a3c", 0, [3] * 10, oracle=216.0),
+          _result("Bathroom", 2, "invdm", 0, [120] * 10, oracle=250.0),
+          _result("Bathroom", 4, "invdm", 0, [4] * 10, oracle=216.0)]
+    c3 = {c["claim"]: c for c in fig6_claims(rs)}["C3"]
+    assert c3["verdict"] == "fails" and "A3C 0.35, InvDM 0.46" in c3["measured"]
