@@ -260,7 +260,8 @@ def test_initialisation_is_orthogonal_with_a_near_uniform_first_policy():
     assert float(net.encoder.fc.bias.detach().abs().max()) == 0.0 and float(net.policy.bias.detach().abs().max()) == 0.0
     assert float(net.policy.weight.detach().norm(dim=1).max()) == pytest.approx(0.01, rel=1e-4)
     obs = torch.randint(0, 256, (8, 84, 84, 3), dtype=torch.uint8)
-    logits, value, _ = net(obs, obs.flip(0), net.initial_state(8))
+    with torch.no_grad():
+        logits, value, _ = net(obs, obs.flip(0), net.initial_state(8))
     p = torch.softmax(logits, -1)
     assert float((p - 1 / 3).abs().max()) < 0.05
 
