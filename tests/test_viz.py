@@ -365,3 +365,10 @@ def test_health_traces_draws_one_line_per_run_and_skips_missing_values():
 
     with pytest.raises(ValueError, match="unknown"):
         health_traces({"a": rows}, keys=("loss",))
+
+
+def test_the_four_methods_have_four_colours():
+    from mgvn.viz.plots import agent_color
+
+    colours = {agent_color(m) for m in ("a3c", "invdm", "mgcl", "invdm+mgcl (3 seeds)")}
+    assert len(colours) == 4 and agent_color("invdm (2 seeds)") == agent_color("invdm")

@@ -16,12 +16,13 @@ import numpy as np
 
 from ..scenes.spec import CELL
 
-__all__ = ["STYLE", "style", "agent_color", "learning_curves", "top_down", "view_gallery", "AGENT_COLORS",
+__all__ = ["STYLE", "style", "agent_color", "learning_curves", "health_traces", "top_down", "view_gallery", "AGENT_COLORS",
            "GOAL_COLOR"]
 
 # One colour per kind of agent, the same here, in the 3D scenes and in the explorer.
 AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "trained": (0.20, 0.70, 0.25),
-                "a3c": (0.20, 0.70, 0.25), "invdm": (0.60, 0.30, 0.80), "mgcl": (0.85, 0.20, 0.55)}
+                "a3c": (0.20, 0.70, 0.25), "invdm": (0.60, 0.30, 0.80), "mgcl": (0.85, 0.20, 0.55),
+                "invdm+mgcl": (0.05, 0.55, 0.60)}
 _EXTRA_COLORS = [(0.95, 0.75, 0.1), (0.1, 0.75, 0.75), (0.55, 0.35, 0.2), (0.4, 0.4, 0.4)]
 GOAL_COLOR = (1.0, 0.78, 0.05)
 
@@ -60,9 +61,9 @@ def style():
 def agent_color(name: str, index: int = 0):
     """The colour of an agent named ``name`` ("random", "oracle", "a3c", ...), else one of a fixed cycle."""
     key = name.lower().split()[0] if name else ""
-    for k, c in AGENT_COLORS.items():
+    for k in sorted(AGENT_COLORS, key=len, reverse=True):  # longest first: "invdm+mgcl" before "invdm"
         if key.startswith(k):
-            return c
+            return AGENT_COLORS[k]
     return _EXTRA_COLORS[index % len(_EXTRA_COLORS)]
 
 
