@@ -2,8 +2,8 @@
 
 A ReLU unit that outputs 0 on every view of the scene is *dead*: no gradient
 reaches its weights again, so what it would have encoded is lost for good. A
-fresh :class:`~mgvn.nets.MultigoalNet` has 14-23% of its 256 encoder units dead on
-the Bathroom (four seeds; the views of one room are alike). Under PyTorch's default
+fresh :class:`~mgvn.nets.MultigoalNet` has 5-27% of its 256 encoder units dead on
+the Bathroom (20 seeds, median 20%; the views of one room are alike). Under PyTorch's default
 initialisation training killed 60-100% of them (Chapters 2 and 3).
 """
 
