@@ -272,7 +272,7 @@ def test_init_choice_is_checked_and_pytorch_init_keeps_layer_defaults():
     with pytest.raises(ValueError, match="init"):
         MultigoalNet(init="xavier")
     torch.manual_seed(0)
-    assert float(MultigoalNet(init="pytorch").encoder.fc.bias.abs().max()) > 0  # default: uniform biases
+    assert float(MultigoalNet(init="pytorch").encoder.fc.bias.detach().abs().max()) > 0  # default: uniform biases
 
 
 def test_a_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path):
