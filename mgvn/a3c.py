@@ -185,10 +185,10 @@ def clip_grad_norm_by_part(net: MultigoalNet, max_norm: float) -> float:
     and InvDM), the A3C heads (LSTM, policy, value) and the InvDM head.
     """
     # DEVIATION: clipped per part, not over the whole network as in the A3C codes. With InvDM on
-    # (weight 10), its gradient norm is 10-70 against the A3C gradient's 0.01-0.05 on the
+    # (weight 10), its gradient norm was 20-60 against the A3C gradient's 0.01-0.05 on the
     # Bathroom, so one global clip at 0.5 scaled the A3C heads' gradient by whatever the InvDM
-    # gradient was at that update, and the policy's entropy fell to 0 within 50k frames (Chapter
-    # 3 shows the measurement). Without InvDM the two differ only in the rare updates whose A3C
+    # gradient was at that update, and the policy's entropy fell to 0.08 by 48k frames (Chapter
+    # 3 plots the stored trace). Without InvDM the two differ only in the rare updates whose A3C
     # gradient exceeds the clip (its mean norm was 0.01-0.05 in the same measurement).
     norms = [torch.nn.utils.clip_grad_norm_(g, max_norm) for g in net.clip_groups().values()]
     return float(torch.stack([torch.as_tensor(n, dtype=torch.float32) for n in norms]).pow(2).sum().sqrt())
@@ -462,6 +462,10 @@ def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
     return scene, goals
 
 
+# What mgvn did before these configuration fields were added (read from older checkpoints).
+_BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False}
+
+
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
           scene: SceneGraph | None = None, callback=None) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.scene``; resume from ``checkpoint`` if it exists.
@@ -486,10 +490,11 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         d = load_checkpoint(ckpt)
         saved = json.loads(d["config"])
         mine = dataclasses.asdict(cfg)
-        defaults = dataclasses.asdict(A3CConfig())
-        # a field added after the checkpoint was written counts as its default value
+        # a field added after the checkpoint was written takes the value that matches what the
+        # code did before it existed
+        before = {**dataclasses.asdict(A3CConfig()), **_BEFORE_FIELD_EXISTED}
         diff = {k for k in mine if k not in ("total_frames", "checkpoint_every")
-                and json.dumps(mine[k]) != json.dumps(saved.get(k, defaults[k]))}
+                and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k]))}
         if diff:
             raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
         net.load_state_dict(d["model"])

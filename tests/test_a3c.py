@@ -275,18 +275,19 @@ def test_init_choice_is_checked_and_pytorch_init_keeps_layer_defaults():
     assert float(MultigoalNet(init="pytorch").encoder.fc.bias.detach().abs().max()) > 0  # default: uniform biases
 
 
-def test_a_checkpoint_from_before_a_new_config_field_still_resumes(tmp_path):
+def test_a_checkpoint_from_before_a_new_config_field_resumes_only_with_the_old_behaviour(tmp_path):
     import json as _json
 
     ckpt = tmp_path / "run.pt"
-    cfg = dataclasses.replace(TINY, total_frames=200)
+    cfg = dataclasses.replace(TINY, total_frames=200, init="pytorch", clip_per_part=False)
     train(cfg, checkpoint=ckpt, progress=False)
     d = torch.load(ckpt, weights_only=True)
     saved = _json.loads(d["config"])
     del saved["init"], saved["clip_per_part"]  # as written by an older mgvn
     d["config"] = _json.dumps(saved)
     torch.save(d, ckpt)
-    r = train(dataclasses.replace(cfg, total_frames=400), checkpoint=ckpt, progress=False)
+    with pytest.raises(ValueError, match="clip_per_part.*init|init.*clip_per_part"):
+        train(dataclasses.replace(TINY, total_frames=400), checkpoint=ckpt, progress=False)  # today's defaults differ
+    old = dataclasses.replace(cfg, total_frames=400, init="pytorch", clip_per_part=False)
+    r = train(old, checkpoint=ckpt, progress=False)  # what the older mgvn did: resumes
     assert r.frames >= 400
-    with pytest.raises(ValueError, match="init"):
-        train(dataclasses.replace(cfg, total_frames=600, init="pytorch"), checkpoint=ckpt, progress=False)
