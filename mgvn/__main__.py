@@ -11,6 +11,7 @@ from pathlib import Path
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     from .a3c import METHODS, A3CConfig
+    from .nets import MultigoalNet
 
     d = A3CConfig()
     p.add_argument("--scene", default=d.scene, help="Bathroom, Bedroom, LivingRoom or Kitchen")
@@ -25,7 +26,7 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
     p.add_argument("--invdm-coef", type=float, default=d.invdm_coef, help="weight of the InvDM loss (Eq. 5)")
-    p.add_argument("--init", default=d.init, choices=["orthogonal", "pytorch"], help="network initialisation")
+    p.add_argument("--init", default=d.init, choices=list(MultigoalNet.INITS), help="network initialisation")
     p.add_argument("--global-clip", action="store_true", help="clip the whole gradient at once, not per part")
     p.add_argument("--threads", type=int, default=d.threads_per_worker, help="torch threads per worker (0: cores / workers)")
 

@@ -191,7 +191,7 @@ def clip_grad_norm_by_part(net: MultigoalNet, max_norm: float) -> float:
     # 3 plots the stored trace). Without InvDM the two differ only in the rare updates whose A3C
     # gradient exceeds the clip (its mean norm was 0.01-0.05 in the same measurement).
     norms = [torch.nn.utils.clip_grad_norm_(g, max_norm) for g in net.clip_groups().values()]
-    return float(torch.stack([torch.as_tensor(n, dtype=torch.float32) for n in norms]).pow(2).sum().sqrt())
+    return float(torch.linalg.vector_norm(torch.stack(norms)))
 
 
 # ------------------------------------------------------------------ shared optimizer

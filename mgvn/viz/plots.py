@@ -67,6 +67,13 @@ def agent_color(name: str, index: int = 0):
     return _EXTRA_COLORS[index % len(_EXTRA_COLORS)]
 
 
+def _frames_axis(ax) -> None:
+    """Training frames on the x axis as 50k, 100k, ..."""
+    import matplotlib.pyplot as plt
+
+    ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
+
+
 def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None,
                     ylabel: str = "episodes per 2000 frames", xlabel: str = "training frames",
                     title: str | None = None, references: Mapping[str, float] | None = None):
@@ -100,7 +107,7 @@ def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None
         ax.set_ylabel(ylabel)
         if title:
             ax.set_title(title)
-        ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
+        _frames_axis(ax)
         ax.legend(loc="best", fontsize=9)
         fig.tight_layout()
     return fig
@@ -138,7 +145,7 @@ def health_traces(traces: Mapping[str, Sequence[Mapping]],
                     ax.plot(x, y, color=plt.get_cmap("tab10")(k % 10), label=label)
             ax.set_xlabel("training frames")
             ax.set_title(HEALTH_LABELS[key], fontsize=10)
-            ax.xaxis.set_major_formatter(plt.FuncFormatter(lambda x, _: f"{x / 1000:g}k" if abs(x) >= 1000 else f"{x:g}"))
+            _frames_axis(ax)
         handles, labels = axes.flat[0].get_legend_handles_labels()
         fig.tight_layout(rect=(0, 0.06 + 0.02 * len(traces) / 2, 1, 1))
         fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=8, frameon=False)
