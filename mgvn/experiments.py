@@ -109,7 +109,9 @@ def run_one(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = 20_000, eval
     """Train and evaluate one run; write ``<out_dir>/<run_name>.json``; skip if it exists.
 
     The checkpoint ``<out_dir>/checkpoints/<run_name>.pt`` lets a killed run
-    resume; it is removed once the result is written.
+    resume. Once the result is written it is renamed to ``<run_name>.final.pt``:
+    the trained network stays on disk, to be evaluated again or examined
+    (``python -m mgvn evaluate``).
     """
     import torch
 
@@ -131,8 +133,13 @@ def run_one(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = 20_000, eval
                "feature_health": feature_health(res.net, scene.observations, res.goals), "provenance": provenance()}
     _write_json_atomic(path, payload)
     if ckpt.exists():
-        ckpt.unlink()
+        os.replace(ckpt, final_checkpoint_path(out_dir, cfg))
     return path
+
+
+def final_checkpoint_path(out_dir: str | Path, cfg: A3CConfig) -> Path:
+    """Where :func:`run_one` keeps a finished run's last checkpoint (its trained network)."""
+    return Path(out_dir) / "checkpoints" / f"{run_name(cfg)}.final.pt"
 
 
 def _run_job(args) -> str:
@@ -321,9 +328,15 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
 
     pairs = [(gain("Kitchen", k), gain("Bathroom", k), k) for k in sorted({k for _, k in sg})]
     pairs = [(g1, g2, k) for g1, g2, k in pairs if g1 is not None and g2 is not None]
-    w = sum(g1 > g2 for g1, g2, _ in pairs)
+    # the gains are already fractions of the oracle: a difference within MARGIN is a tie
+    w = sum(g1 - g2 > MARGIN for g1, g2, _ in pairs)
+
+    def c2_tag(g1, g2):
+        return "" if g1 - g2 > MARGIN else (" (tie)" if abs(g1 - g2) <= MARGIN else " (smaller)")
+
     rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
-                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}" for g1, g2, k in pairs)
+                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}{c2_tag(g1, g2)}"
+                                       for g1, g2, k in pairs)
                              or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs))})
     # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. It holds
     # where A3C drops by more than MARGIN and A3C+InvDM drops less, by more than MARGIN.

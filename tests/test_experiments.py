@@ -5,8 +5,9 @@ import json
 import pytest
 
 from mgvn.a3c import A3CConfig
-from mgvn.experiments import (LocalExecutor, cell_scores, fig6_claims, fig6_grid, load_results, run_grid,
-                              run_name, stack_curves)
+from mgvn.a3c import load_checkpoint
+from mgvn.experiments import (LocalExecutor, cell_scores, fig6_claims, fig6_grid, final_checkpoint_path,
+                              load_results, run_grid, run_name, stack_curves)
 
 
 def _result(scene, k, method, seed, curve, oracle=200.0):
@@ -51,7 +52,9 @@ def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path)
     assert r["config"]["method"] == "a3c" and r["provenance"]["torch"] and "commit" in r["provenance"]
     assert r["train_wall_time_s"] > 0 and "greedy" in r["final_eval"]
     assert 0 <= r["feature_health"]["encoder_dead"] <= 1 and r["feature_health"]["policy_max_prob"] >= 1 / 3 - 1e-6
-    assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()
+    assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()  # a rerun does not resume it
+    final = final_checkpoint_path(tmp_path, cfgs[0])
+    assert final.exists() and load_checkpoint(final)["frames"] == r["frames"]  # the trained network is kept
     before = [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)]
     run_grid(cfgs, tmp_path, LocalExecutor(1), eval_frames=400, eval_episodes_per_goal=2)
     assert [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)] == before
@@ -96,3 +99,16 @@ def test_c3_fails_when_invdm_drops_as_much_as_a3c():
           _result("Bathroom", 4, "invdm", 0, [4] * 10, oracle=216.0)]
     c3 = {c["claim"]: c for c in fig6_claims(rs)}["C3"]
     assert c3["verdict"] == "fails" and "A3C 0.35, InvDM 0.46" in c3["measured"]
+
+
+def test_c2_needs_a_gain_larger_by_more_than_the_margin():
+    # 2 goals: the Kitchen gain is clearly larger (0.30 vs 0.10 of the oracle); 4 goals: both
+    # methods sit at the random level in both scenes, gains +0.01 and +0.00: a tie, not a win
+    rs = []
+    for scene, k, a3c, invdm in (("Kitchen", 2, 10, 70), ("Bathroom", 2, 80, 100),
+                                 ("Kitchen", 4, 2, 4), ("Bathroom", 4, 3, 3)):
+        rs += [_result(scene, k, "a3c", 0, [a3c] * 10), _result(scene, k, "invdm", 0, [invdm] * 10)]
+    c2 = {c["claim"]: c for c in fig6_claims(rs)}["C2"]
+    assert c2["verdict"] == "partly"
+    assert "2g: Kitchen +0.30 vs Bathroom +0.10;" in c2["measured"]
+    assert "4g: Kitchen +0.01 vs Bathroom +0.00 (tie)" in c2["measured"]
