@@ -4,8 +4,7 @@ import json
 
 import pytest
 
-from mgvn.a3c import A3CConfig
-from mgvn.a3c import load_checkpoint
+from mgvn.a3c import A3CConfig, load_checkpoint
 from mgvn.experiments import (LocalExecutor, cell_scores, fig6_claims, fig6_grid, final_checkpoint_path,
                               load_results, run_grid, run_name, stack_curves)
 
@@ -52,7 +51,7 @@ def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path)
     assert r["config"]["method"] == "a3c" and r["provenance"]["torch"] and "commit" in r["provenance"]
     assert r["train_wall_time_s"] > 0 and "greedy" in r["final_eval"]
     assert 0 <= r["feature_health"]["encoder_dead"] <= 1 and r["feature_health"]["policy_max_prob"] >= 1 / 3 - 1e-6
-    assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()  # a rerun does not resume it
+    assert not (tmp_path / "checkpoints" / f"{run_name(cfgs[0])}.pt").exists()  # nothing left to resume from
     final = final_checkpoint_path(tmp_path, cfgs[0])
     assert final.exists() and load_checkpoint(final)["frames"] == r["frames"]  # the trained network is kept
     before = [p.stat().st_mtime_ns for p in map(__import__("pathlib").Path, paths)]
