@@ -278,6 +278,11 @@ def cell_scores(results: Sequence[dict]) -> dict:
 MARGIN = 0.05  # a difference smaller than this fraction of the oracle's score is a tie
 
 
+def _tag(gap: float, margin: float, behind: str = "worse") -> str:
+    """The note after a compared pair: nothing for a win, ``(tie)`` within ``margin``, else ``(behind)``."""
+    return "" if gap > margin else (" (tie)" if abs(gap) <= margin else f" ({behind})")
+
+
 def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple[int, int, list[str]]:
     """Cells where ``better`` beats ``worse`` by more than ``MARGIN`` of the oracle (ties do not count)."""
     wins, n, notes = 0, 0, []
@@ -289,8 +294,7 @@ def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple
         gap = a[metric][0] - b[metric][0]
         margin = MARGIN * a["oracle"]
         wins += gap > margin
-        tag = "" if gap > margin else (" (tie)" if abs(gap) <= margin else " (worse)")
-        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}{tag}")
+        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}{_tag(gap, margin)}")
     return wins, n, notes
 
 
@@ -331,11 +335,8 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     # the gains are already fractions of the oracle: a difference within MARGIN is a tie
     w = sum(g1 - g2 > MARGIN for g1, g2, _ in pairs)
 
-    def c2_tag(g1, g2):
-        return "" if g1 - g2 > MARGIN else (" (tie)" if abs(g1 - g2) <= MARGIN else " (smaller)")
-
     rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
-                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}{c2_tag(g1, g2)}"
+                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}{_tag(g1 - g2, MARGIN, 'smaller')}"
                                        for g1, g2, k in pairs)
                              or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs))})
     # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. It holds
