@@ -261,6 +261,11 @@ def test_plots_return_figures(bathroom):
     fig = learning_curves({"a3c": (frames, np.random.rand(3, 10)), "one seed": (frames, np.random.rand(10))},
                           references={"random": 0.2})
     assert isinstance(fig, Figure) and len(fig.axes[0].collections) == 1  # one band: the 3-seed curve
+    labels = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
+    assert labels == ["a3c (3 seeds)", "one seed (1 seed)", "random"]
+    bare = learning_curves({"a3c": (frames, np.random.rand(3, 10))}, legend=None)
+    assert bare.axes[0].get_legend() is None
+    assert bare.axes[0].get_legend_handles_labels()[1] == ["a3c (3 seeds)"]  # still there for a shared legend
     with pytest.raises(ValueError):
         learning_curves({"bad": (frames, np.zeros((2, 9)))})
     goal = int(bathroom.goal_candidates[0])

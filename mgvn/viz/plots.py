@@ -76,12 +76,15 @@ def _frames_axis(ax) -> None:
 
 def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None,
                     ylabel: str = "episodes per 2000 frames", xlabel: str = "training frames",
-                    title: str | None = None, references: Mapping[str, float] | None = None):
+                    title: str | None = None, references: Mapping[str, float] | None = None,
+                    legend: str | None = "best"):
     """Mean ± std over seeds of each curve.
 
     ``curves``: ``label -> (frames (T,), values (S, T))`` with ``S`` seeds (a
     ``(T,)`` ``values`` is one seed); ``references``: ``label -> y`` drawn as
-    dashed horizontal lines (e.g. the random walk and the oracle).
+    dashed horizontal lines (e.g. the random walk and the oracle). ``legend``:
+    a matplotlib ``loc``, or ``None`` for no legend (e.g. one shared legend for
+    a grid of panels, built from ``ax.get_legend_handles_labels()``).
     """
     import matplotlib.pyplot as plt
 
@@ -108,7 +111,8 @@ def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None
         if title:
             ax.set_title(title)
         _frames_axis(ax)
-        ax.legend(loc="best", fontsize=9)
+        if legend is not None:
+            ax.legend(loc=legend, fontsize=9)
         fig.tight_layout()
     return fig
 
