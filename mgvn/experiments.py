@@ -316,12 +316,15 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     for cid, text, better, worse in (("C1", "A3C+InvDM beats A3C in every scene and goal count", "invdm", "a3c"),
                                       ("C4", "A3C+MgCl beats A3C everywhere", "mgcl", "a3c")):
         w, n, notes = _compare(cells, sg, better, worse, metric)
-        rows.append({"claim": cid, "text": text, "measured": f"{w}/{n} cells; " + "; ".join(notes),
+        rows.append({"claim": cid, "text": text,
+                     "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else f"needs {better} and {worse} runs",
                      "verdict": verdict(w, n)})
     w1, n1, notes1 = _compare(cells, sg, "invdm+mgcl", "invdm", metric)
     w2, n2, notes2 = _compare(cells, sg, "invdm+mgcl", "mgcl", metric)
+    vs = [f"vs {name} {w}/{n}: " + "; ".join(notes)
+          for name, w, n, notes in (("InvDM", w1, n1, notes1), ("MgCl", w2, n2, notes2)) if n]
     rows.append({"claim": "C5", "text": "InvDM+MgCl beats InvDM and MgCl alone in every cell",
-                 "measured": f"vs InvDM {w1}/{n1}: " + "; ".join(notes1) + f" — vs MgCl {w2}/{n2}: " + "; ".join(notes2),
+                 "measured": " — ".join(vs) or "needs invdm+mgcl runs beside invdm or mgcl runs",
                  "verdict": verdict(w1 + w2, n1 + n2)})
 
     def gain(scene, k):
