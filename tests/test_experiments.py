@@ -31,12 +31,12 @@ def test_claims_are_judged_from_the_numbers():
     assert claims["C3"]["verdict"] == "holds"  # A3C 5/40, InvDM 60/60
     assert claims["C2"]["verdict"] == "not measured"  # no Kitchen
     cells = cell_scores(rs)
+    assert cells[("Bathroom", 2, "a3c")]["final"] == (40.0, 0.0, 2)
     # a grid of A3C and InvDM only: C4 and C5 say which runs they need
     few = {c["claim"]: c for c in fig6_claims([r for r in rs if r["config"]["method"] in ("a3c", "invdm")])}
     assert few["C1"]["verdict"] == "holds"
     assert few["C4"]["verdict"] == "not measured" and few["C4"]["measured"] == "needs mgcl and a3c runs"
     assert few["C5"]["verdict"] == "not measured" and few["C5"]["measured"].startswith("needs invdm+mgcl")
-    assert cells[("Bathroom", 2, "a3c")]["final"] == (40.0, 0.0, 2)
 
 
 def test_grid_order_puts_seeds_outermost():
