@@ -63,6 +63,9 @@ def main(argv=None) -> int:
     g.add_argument("--parallel", type=int, default=1, help="runs at once (local processes)")
     g.add_argument("--workers", type=int, default=2)
     g.add_argument("--envs-per-worker", type=int, default=8)
+    g.add_argument("--invdm-coef", type=float, default=None,
+                   help="weight of the InvDM loss (Eq. 5) for every run (default: A3CConfig's); "
+                        "a grid with another weight needs its own --out, since runs are skipped by name")
     h = sub.add_parser("diagnose", help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
     h.add_argument("--every", type=int, default=8000, help="frames between rows of the trace")
@@ -102,6 +105,8 @@ def main(argv=None) -> int:
         from .experiments import FIG6_FRAMES, LocalExecutor, fig6_grid, run_grid
 
         kw = {}
+        if a.invdm_coef is not None:
+            kw["invdm_coef"] = a.invdm_coef
         if a.scenes:
             kw["scenes"] = a.scenes
         if a.goals:

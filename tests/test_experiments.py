@@ -47,6 +47,23 @@ def test_grid_order_puts_seeds_outermost():
         fig6_grid({"Bathroom": 0}, scenes=("Bathroom",))
 
 
+def test_fig6_command_passes_the_invdm_weight_to_every_run(monkeypatch, tmp_path):
+    import mgvn.experiments as ex
+    from mgvn.__main__ import main
+
+    seen = []
+    monkeypatch.setattr(ex, "run_grid", lambda cfgs, out, executor: seen.append((list(cfgs), out)) or [])
+    argv = ["fig6", "--out", str(tmp_path), "--seeds", "2", "--scenes", "Bathroom", "--goals", "4",
+            "--methods", "invdm", "invdm+mgcl", "--frames", '{"Bathroom": 1000}']
+    assert main(argv + ["--invdm-coef", "1"]) == 0
+    cfgs, out = seen[-1]
+    assert out == str(tmp_path) and len(cfgs) == 2 * 2
+    assert {(c.method, c.num_goals, c.total_frames, c.invdm_coef) for c in cfgs} == {
+        ("invdm", 4, 1000, 1.0), ("invdm+mgcl", 4, 1000, 1.0)}
+    assert main(argv) == 0  # without the option, A3CConfig's default weight
+    assert {c.invdm_coef for c in seen[-1][0]} == {A3CConfig().invdm_coef}
+
+
 def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path):
     cfgs = [A3CConfig(scene="Bathroom", num_goals=2, method=m, total_frames=200, num_workers=1,
                       envs_per_worker=4, checkpoint_every=100) for m in ("a3c", "mgcl")]
