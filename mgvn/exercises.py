@@ -13,6 +13,7 @@ import torch
 
 from .a3c import a3c_losses, n_step_returns
 from .evaluation import spl
+from .experiments import frames_to_reach
 from .invdm import invdm_batch
 from .mgcl import relabel_for_goals
 
@@ -149,3 +150,31 @@ def check_invdm_pairs(fn) -> str:
         assert np.array_equal(got_l[want_v], want_l[want_v]), (
             f"{where}\nlabels of the valid pairs {got_l[want_v].tolist()}, expected {want_l[want_v].tolist()}")
     return "InvDM pairs: all 32 cases agree with mgvn.invdm.invdm_batch"
+
+
+def _reach_cases(rng):
+    def run(curve, oracle, frames=None):
+        return {"curve": list(map(float, curve)), "curve_frames": [2000 * (i + 1) for i in range(len(curve))],
+                "frames": 2000 * len(curve) if frames is None else frames,
+                "final_eval": {"oracle": {"episodes_per_2000_frames": float(oracle)}}}
+    yield run([0, 0, 0, 0, 0, 40, 40, 40, 40, 40, 40], 100), 0.25  # smoothing delays the crossing
+    yield run([100, 0, 0, 0, 0, 0, 0], 100), 0.25                  # one spike is smoothed away: never
+    yield run([30] * 8, 100), 0.25                                  # already there in the first full window
+    yield run([0] * 7 + [100], 100, frames=2000 * 7 + 80), 0.1     # a partly filled last window does not count
+    yield run([5, 9, 20], 40), 0.5                                  # shorter than the window: not smoothed
+    for _ in range(20):
+        n = int(rng.integers(1, 40))
+        yield run(np.cumsum(rng.integers(0, 6, n)), int(rng.integers(20, 200))), float(rng.uniform(0.05, 0.9))
+
+
+def check_frames_to_reach(fn) -> str:
+    """``fn(result, fraction) -> int | None``, compared with :func:`mgvn.experiments.frames_to_reach`."""
+    rng = np.random.default_rng(5)
+    cases = list(_reach_cases(rng))
+    for k, (r, f) in enumerate(cases):
+        want, got = frames_to_reach(r, f), fn(dict(r), f)
+        assert (got is None) == (want is None) and (want is None or int(got) == want), (
+            f"case {k}: curve={r['curve']}, frames={r['frames']}, "
+            f"oracle={r['final_eval']['oracle']['episodes_per_2000_frames']}, fraction={f:.3f}\n"
+            f"got {got}, expected {want}")
+    return f"frames to reach: all {len(cases)} cases agree with mgvn.experiments.frames_to_reach"

@@ -261,6 +261,22 @@ def run_scores(result: dict, tail: float = 0.1) -> dict:
             "random": float(result["final_eval"]["random"]["episodes_per_2000_frames"])}
 
 
+def frames_to_reach(result: dict, fraction: float = 0.25, window: int = 5) -> int | None:
+    """The first training frame at which a stored run's curve reaches ``fraction`` of the oracle.
+
+    The curve is :func:`complete_curve`, smoothed over ``window`` windows
+    (:func:`smooth_curve`); a smoothed value is dated by the last of its windows.
+    ``None`` if the curve never gets there.
+    """
+    if not 0 < fraction:
+        raise ValueError(f"fraction must be positive, got {fraction}")
+    raw = complete_curve(result)
+    c = smooth_curve(raw, window)
+    frames = np.asarray(result["curve_frames"])[:len(raw)][len(raw) - len(c):]
+    hit = np.flatnonzero(c >= fraction * result["final_eval"]["oracle"]["episodes_per_2000_frames"])
+    return int(frames[hit[0]]) if len(hit) else None
+
+
 def cell_scores(results: Sequence[dict]) -> dict:
     """``(scene, num_goals, method) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds."""
     groups: dict = {}

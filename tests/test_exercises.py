@@ -7,6 +7,7 @@ import torch
 from mgvn import exercises
 from mgvn.a3c import a3c_losses, n_step_returns
 from mgvn.evaluation import spl
+from mgvn.experiments import frames_to_reach
 from mgvn.mgcl import relabel_for_goals
 
 
@@ -16,6 +17,7 @@ def test_checkers_accept_the_reference():
     assert "agree" in exercises.check_a3c_losses(a3c_losses)
     assert "agree" in exercises.check_relabel(relabel_for_goals)
     assert "agree" in exercises.check_spl(spl)
+    assert "agree" in exercises.check_frames_to_reach(frames_to_reach)
 
 
 def test_returns_that_ignore_episode_ends_are_rejected():
@@ -55,3 +57,25 @@ def test_losses_with_a_differentiated_sign_error_are_rejected():
 
     with pytest.raises(AssertionError, match="policy_loss"):
         exercises.check_a3c_losses(wrong)
+
+
+def test_frames_to_reach_without_smoothing_is_rejected():
+    def unsmoothed(result, fraction):
+        c = np.asarray(result["curve"])
+        hit = np.flatnonzero(c >= fraction * result["final_eval"]["oracle"]["episodes_per_2000_frames"])
+        return int(result["curve_frames"][hit[0]]) if len(hit) else None
+
+    with pytest.raises(AssertionError, match="case 0"):
+        exercises.check_frames_to_reach(unsmoothed)
+
+
+def test_frames_to_reach_that_counts_a_partly_filled_window_is_rejected():
+    def whole_curve(result, fraction):
+        from mgvn.experiments import smooth_curve
+        c = smooth_curve(result["curve"], 5)
+        frames = np.asarray(result["curve_frames"])[len(result["curve"]) - len(c):]
+        hit = np.flatnonzero(c >= fraction * result["final_eval"]["oracle"]["episodes_per_2000_frames"])
+        return int(frames[hit[0]]) if len(hit) else None
+
+    with pytest.raises(AssertionError, match="case 3"):
+        exercises.check_frames_to_reach(whole_curve)

@@ -82,6 +82,25 @@ def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path)
     assert len(load_results(tmp_path)) == 2
 
 
+def test_frames_to_reach_dates_the_smoothed_crossing_by_its_last_window():
+    from mgvn.experiments import frames_to_reach
+
+    def run(curve, oracle=100.0, frames=None):
+        return {"curve": curve, "curve_frames": [2000 * (i + 1) for i in range(len(curve))],
+                "frames": 2000 * len(curve) if frames is None else frames,
+                "final_eval": {"oracle": {"episodes_per_2000_frames": oracle}}}
+
+    # smoothed over 5: 0, 8, 16, 24, 32 -> first >= 25 is the 5th, whose windows are 5..9: frame 18,000
+    assert frames_to_reach(run([0, 0, 0, 0, 0, 40, 40, 40, 40, 40])) == 18_000
+    assert frames_to_reach(run([0, 0, 0, 0, 0, 40, 40, 40, 40, 40]), fraction=0.5) is None
+    assert frames_to_reach(run([0, 0, 0, 0, 0, 40, 40, 40, 40, 40]), window=1) == 12_000
+    assert frames_to_reach(run([100, 0, 0, 0, 0, 0])) is None  # one spike, smoothed to 20
+    # a last window holding 80 frames of the overshoot is not a window: never reached
+    assert frames_to_reach(run([0] * 7 + [100], frames=14_080), fraction=0.1) is None
+    with pytest.raises(ValueError):
+        frames_to_reach(run([1, 2, 3]), fraction=0)
+
+
 def test_stack_curves_cuts_to_the_shortest_and_smooths():
     class R:
         def __init__(self, n):
