@@ -268,7 +268,7 @@ def frames_to_reach(result: dict, fraction: float = 0.25, window: int = 5) -> in
     (:func:`smooth_curve`); a smoothed value is dated by the last of its windows.
     ``None`` if the curve never gets there.
     """
-    if not 0 < fraction:
+    if fraction <= 0:
         raise ValueError(f"fraction must be positive, got {fraction}")
     raw = complete_curve(result)
     c = smooth_curve(raw, window)
