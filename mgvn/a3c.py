@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import platform
 import queue as queue_mod
 import time
 import traceback
@@ -404,7 +405,7 @@ class TrainResult:
     goals: np.ndarray
     curve: np.ndarray  # (n,) episodes finished in each 2000-frame window
     frames: int
-    wall_time: float
+    wall_time: float  # seconds of training, summed over every sitting of a resumed run
     stats: dict
 
     @property
@@ -439,13 +440,19 @@ def _threads(cfg: A3CConfig) -> int:
     return max(1, (os.cpu_count() or 1) // cfg.num_workers)
 
 
-def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None) -> None:
+def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None,
+                     wall_time_s: float = 0.0) -> None:
+    """Write a checkpoint atomically; ``wall_time_s`` is the training time of every sitting so far."""
     payload = {"model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
                "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
-               "learner": learner_state or {}}
-    tmp = path.with_suffix(".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)  # atomic: a run killed while saving keeps its previous checkpoint
+               "learner": learner_state or {}, "wall_time_s": float(wall_time_s)}
+    # a temporary name of this writer's own (host, process, object): two writers never share one
+    tmp = path.with_name(f"{path.name}.{platform.node()}.{os.getpid()}.{id(payload):x}.tmp")
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)  # atomic: a run killed while saving keeps its previous checkpoint
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -485,6 +492,7 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     net = MultigoalNet(init=cfg.init)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
+    prior_wall = 0.0
     ckpt = Path(checkpoint) if checkpoint else None
     if ckpt is not None and ckpt.exists():
         d = load_checkpoint(ckpt)
@@ -502,21 +510,27 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
             v.copy_(s)
         frames, curve, stats = d["frames"], list(d["curve"]), json.loads(d["stats"])
         learner_state = d["learner"] or None
+        prior_wall = float(d.get("wall_time_s", 0.0))  # the sittings before this one
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     net.share_memory()
     obs_table = observation_tensor(scene)
     start_time = time.time()
+
+    def elapsed() -> float:  # training wall time summed over every sitting of this run
+        return prior_wall + time.time() - start_time
+
     bar = _Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     try:
         if cfg.num_workers == 1:
             frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
-                               callback)
+                               callback, elapsed)
         else:
-            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback)
+            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback,
+                                elapsed)
     finally:
         bar.close()
-    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, time.time() - start_time, stats)
+    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats)
 
 
 def _record(curve: list[int], frames_after: int, episodes: int) -> None:
@@ -537,7 +551,7 @@ def _accumulate(stats: dict, s: dict) -> None:
 
 
 def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
-              callback=None) -> int:
+              callback=None, elapsed=lambda: 0.0) -> int:
     torch.set_num_threads(_threads(cfg))
     opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
     learner = Learner(cfg, 0, scene, obs_table, goals, net, opt)
@@ -553,7 +567,7 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stat
         if callback is not None:
             callback(frames, s, net)
         if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
-            _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict())
+            _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict(), elapsed())
             next_ckpt += cfg.checkpoint_every
     return frames
 
@@ -592,7 +606,8 @@ def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, 
         q.put(("error", rank, traceback.format_exc()))
 
 
-def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback=None) -> int:
+def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback=None,
+               elapsed=lambda: 0.0) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
     counter = ctx.Value("q", frames)
@@ -632,7 +647,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                 if callback is not None:
                     callback(frames, s, net)
             if ckpt is not None and frames >= next_ckpt:
-                _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg)
+                _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed())
                 next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     finally:
         stop.set()
@@ -642,7 +657,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                 p.terminate()
                 p.join()
     if ckpt is not None:
-        _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg)
+        _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed())
     return frames
 
 
