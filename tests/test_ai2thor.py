@@ -253,3 +253,35 @@ def test_goal_no_state_leads_to(tmp_path):
                  lambda: NavigationEnv(scene=g, goals=[6]).reset(options={"goal": 5})):
         with pytest.raises(ValueError, match=r"goal\(s\) \[5\] cannot be reached from any other state"):
             make()
+
+
+def _damage(path, offset, n=16):
+    b = bytearray(path.read_bytes())
+    b[offset:offset + n] = b"\xff" * n
+    path.write_bytes(bytes(b))
+
+
+def test_damaged_object_header_names_file_and_dataset(tmp_path):
+    path = write(tmp_path / "damaged_header.h5", make_dump(RING))
+    with h5py.File(path, "r") as f:
+        header = h5py.h5o.get_info(f["graph"].id).addr  # where the dataset's object header starts
+    _damage(path, header)
+    with pytest.raises(ValueError) as err:
+        load_ai2thor_dump(path)
+    msg = str(err.value)
+    assert str(path) in msg and "'graph'" in msg and "damaged" in msg, msg
+
+
+def test_damaged_data_chunk_names_file_and_dataset(tmp_path):
+    data = make_dump(RING)
+    path = tmp_path / "damaged_chunk.h5"
+    with h5py.File(path, "w") as f:
+        for k, v in data.items():
+            f.create_dataset(k, data=v, **({"compression": "gzip", "chunks": v.shape} if k == "observation" else {}))
+    with h5py.File(path, "r") as f:
+        chunk = f["observation"].id.get_chunk_info(0).byte_offset
+    _damage(path, chunk + 8, 64)
+    with pytest.raises(ValueError) as err:
+        load_ai2thor_dump(path)
+    msg = str(err.value)
+    assert str(path) in msg and "'observation'" in msg and "damaged" in msg, msg

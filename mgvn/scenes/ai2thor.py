@@ -86,13 +86,18 @@ def load_ai2thor_dump(path, name: str | None = None, goal_candidates=None) -> Sc
     except OSError as e:
         _fail(path, f"cannot be read as HDF5 ({e})")
     with f:
-        missing = [k for k in REQUIRED if k not in f]
+        missing = [k for k in REQUIRED if not _read(path, k, lambda k=k: k in f)]
         if missing:
             _fail(path, f"missing dataset(s) {missing}; a scene dump holds {list(REQUIRED)}")
+        ds = {}
         for k in REQUIRED + ("resnet_feature",):
-            if k in f and not isinstance(f[k], h5py.Dataset):
+            if k == "resnet_feature" and not _read(path, k, lambda: k in f):
+                continue
+            obj = _read(path, k, lambda k=k: f[k])
+            if not isinstance(obj, h5py.Dataset):
                 _fail(path, f"'{k}' is a group, expected a dataset")
-        obs_ds = f["observation"]
+            ds[k] = obj
+        obs_ds = ds["observation"]
         if obs_ds.ndim != 4 or obs_ds.shape[-1] != 3 or obs_ds.shape[1] < 1 or obs_ds.shape[2] < 1:
             _fail(path, f"'observation' has shape {obs_ds.shape}, expected (N, H, W, 3)")
         if obs_ds.dtype != np.uint8:
@@ -100,20 +105,20 @@ def load_ai2thor_dump(path, name: str | None = None, goal_candidates=None) -> Sc
         N = obs_ds.shape[0]
         if N == 0:
             _fail(path, "'observation' holds no states (N = 0)")
-        if "resnet_feature" in f and (f["resnet_feature"].ndim < 1 or f["resnet_feature"].shape[0] != N):
-            _fail(path, f"'resnet_feature' has shape {f['resnet_feature'].shape}, expected ({N}, ...) "
+        if "resnet_feature" in ds and (ds["resnet_feature"].ndim < 1 or ds["resnet_feature"].shape[0] != N):
+            _fail(path, f"'resnet_feature' has shape {ds['resnet_feature'].shape}, expected ({N}, ...) "
                         f"to match the {N} observations")
-        location = _numeric(path, f, "location", (N, 2))
-        rotation = _numeric(path, f, "rotation", (N,))
-        graph = _numeric(path, f, "graph", (N, 4))
-        dist = f["shortest_path_distance"]
+        location = _numeric(path, ds["location"], "location", (N, 2))
+        rotation = _numeric(path, ds["rotation"], "rotation", (N,))
+        graph = _numeric(path, ds["graph"], "graph", (N, 4))
+        dist = ds["shortest_path_distance"]
         if dist.ndim != 2 or dist.shape[0] != dist.shape[1]:
             _fail(path, f"'shortest_path_distance' has shape {dist.shape}, expected a square (N, N) matrix")
-        dist = _numeric(path, f, "shortest_path_distance", (N, N))
+        dist = _numeric(path, dist, "shortest_path_distance", (N, N))
         # observations in chunks: a 676-state dump is ~240 MB as uint8, ~1 GB as float
         obs = np.empty((N, VIEW_SIZE, VIEW_SIZE, 3), dtype=np.uint8)
         for a in range(0, N, 64):
-            obs[a:a + 64] = resize_area(obs_ds[a:a + 64])
+            obs[a:a + 64] = resize_area(_read(path, "observation", lambda a=a: obs_ds[a:a + 64]))
 
     # poses
     cells_f = (location - location.min(0)) / CELL
@@ -180,14 +185,22 @@ def load_ai2thor_dump(path, name: str | None = None, goal_candidates=None) -> Sc
     return scene
 
 
-def _numeric(path: Path, f, key: str, shape: tuple) -> np.ndarray:
-    """Dataset ``key`` as a finite float/int array of ``shape``, or a ``ValueError``."""
-    ds = f[key]
+def _read(path: Path, key: str, fn):
+    """``fn()``, an h5py access to dataset ``key``; a damaged file's error becomes a ``ValueError`` naming both."""
+    try:
+        return fn()
+    except (OSError, KeyError, RuntimeError, TypeError, ValueError) as e:
+        # h5py reports a damaged object header or data block as any of these
+        _fail(path, f"dataset '{key}' cannot be read, the file may be damaged ({type(e).__name__}: {e.args[0] if e.args else e})")
+
+
+def _numeric(path: Path, ds, key: str, shape: tuple) -> np.ndarray:
+    """Dataset ``ds`` (named ``key``) as a finite float/int array of ``shape``, or a ``ValueError``."""
     if ds.shape != shape:
         _fail(path, f"'{key}' has shape {ds.shape}, expected {shape} (N = {shape[0]} states, from 'observation')")
     if not (np.issubdtype(ds.dtype, np.integer) or np.issubdtype(ds.dtype, np.floating)):
         _fail(path, f"'{key}' has dtype {ds.dtype}, expected numbers")
-    a = ds[()]
+    a = _read(path, key, lambda: ds[()])
     if np.issubdtype(a.dtype, np.floating) and not np.isfinite(a).all():
         _fail(path, f"'{key}' holds NaN or infinite values")
     return a
