@@ -8,7 +8,8 @@ which is held once however many environments step the scene.
 from __future__ import annotations
 
 import numbers
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -35,6 +36,11 @@ def _check_int(name: str, value) -> int:
 
 def resolve_goals(scene: SceneGraph, goals: Sequence[int] | None, num_goals: int, goal_seed: int) -> np.ndarray:
     """The goal states of a task: ``goals`` checked against the candidates, or ``num_goals`` chosen."""
+    if not isinstance(scene, SceneGraph):
+        raise TypeError(f"scene must be a SceneGraph (from mgvn.scenes.load_scene or load_ai2thor_dump), "
+                        f"got {type(scene).__name__} {scene!r:.60}")
+    if goals is not None and (isinstance(goals, (str, bytes)) or not isinstance(goals, (Sequence, np.ndarray))):
+        raise TypeError(f"goals must be a list of goal state ids (or None), got {type(goals).__name__} {goals!r:.60}")
     if goals is None:
         goals = scene.choose_goals(_check_int("num_goals", num_goals), _check_int("goal_seed", goal_seed))
     else:
@@ -96,7 +102,7 @@ class NavigationEnv(gym.Env):
                  num_goals: int = 4, goal_seed: int = 0, scene: SceneGraph | None = None,
                  render_mode: str | None = None):
         if scene is None:
-            if category not in CATEGORIES:
+            if not isinstance(category, str) or category not in CATEGORIES:
                 raise ValueError(f"unknown scene category {category!r}; choose one of {', '.join(CATEGORIES)}")
             scene = load_scene(category, _check_int("scene_seed", scene_seed))
         if render_mode not in (None, "rgb_array"):
@@ -139,6 +145,12 @@ class NavigationEnv(gym.Env):
             s = _check_int("start", options["start"])
             if not 0 <= s < self.scene.num_states:
                 raise IndexError(f"start {s} out of range [0, {self.scene.num_states})")
+            if s == self.goal:
+                raise ValueError(f"start {s} is the goal {self.goal}: no episode starts on its goal; "
+                                 "choose another start, or leave 'start' out to draw one")
+            if self.scene.distances[s, self.goal] < 0:
+                raise ValueError(f"start {s} cannot reach the goal {self.goal} in {self.scene.name}; "
+                                 "choose a start in the goal's part of the scene, or leave 'start' out to draw one")
             self.state = s
         else:
             reachable = np.flatnonzero(self.scene.distances[:, self.goal] > 0)
@@ -146,6 +158,9 @@ class NavigationEnv(gym.Env):
         return self._obs(), self._info()
 
     def step(self, action):
+        if isinstance(action, (bool, np.bool_)) or (isinstance(action, np.ndarray) and action.dtype == bool):
+            raise TypeError(f"action must be an integer 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight), "
+                            f"got the bool {action!r}")
         if not self.action_space.contains(action):
             raise ValueError(f"action must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight), got {action!r}")
         self.state = int(self.scene.transitions[self.state, int(action)])
@@ -219,7 +234,14 @@ class BatchedNavigation:
         return self.scene.observations[self.goal]
 
     def step(self, actions: np.ndarray) -> BatchStep:
+        """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
         actions = np.asarray(actions)
+        if actions.dtype.kind not in "iu" or actions.shape != self.state.shape:
+            raise TypeError(f"actions must be an integer array of shape ({self.num_envs},) with values 0, 1, 2; "
+                            f"got {actions.dtype} of shape {actions.shape}")
+        if actions.min() < 0 or actions.max() > 2:
+            raise ValueError(f"actions must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight); "
+                             f"got values from {actions.min()} to {actions.max()}")
         self.state = self._T[self.state, actions]
         self.steps += 1
         terminated = self.state == self.goal

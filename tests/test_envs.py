@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env
 
 from mgvn.envs import ENV_IDS, MAX_EPISODE_STEPS, BatchedNavigation, NavigationEnv
 from mgvn.scenes import CATEGORIES
-from mgvn.scenes.graph import ROTATE_LEFT
+from mgvn.scenes.graph import ROTATE_LEFT, SceneGraph
 
 
 @pytest.mark.parametrize("env_id", list(ENV_IDS.values()))
@@ -245,3 +245,53 @@ def test_stable_baselines3_a2c_trains_unmodified():
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))
     assert time.perf_counter() - t < 60
+
+
+def test_scene_and_goals_of_the_wrong_kind():
+    with pytest.raises(TypeError, match=r"scene must be a SceneGraph .* got str 'x'"):
+        gym.make("mgvn/Bathroom-v0", scene="x")
+    with pytest.raises(TypeError, match=r"goals must be a list of goal state ids \(or None\), got int 5"):
+        gym.make("mgvn/Bathroom-v0", goals=5)
+    with pytest.raises(TypeError, match="goals must be a list"):
+        gym.make("mgvn/Bathroom-v0", goals="12")
+
+
+def test_bool_action_refused(bathroom):
+    env = NavigationEnv(scene=bathroom)
+    env.reset(seed=0, options={"start": 17, "goal_index": 0})
+    for bad in (True, False, np.bool_(True), np.array(True)):
+        with pytest.raises(TypeError, match=r"action must be an integer 0 .* got the bool"):
+            env.step(bad)
+    assert env.state == 17  # nothing was taken
+    env.step(np.int64(1))  # numpy integers are actions
+    assert env.state == bathroom.transitions[17, 1]
+
+
+def test_start_on_the_goal_or_cut_off_from_it_refused(bathroom):
+    env = NavigationEnv(scene=bathroom, num_goals=2)
+    goal = int(env.goals[0])
+    with pytest.raises(ValueError, match=rf"start {goal} is the goal {goal}: no episode starts on its goal"):
+        env.reset(options={"start": goal, "goal": goal})
+    with pytest.raises(ValueError, match="no episode starts on its goal"):
+        env.reset(options={"start": goal, "goal_index": 0})
+    cut_off = bathroom.distances.copy()
+    other = int(np.flatnonzero(cut_off[:, goal] > 0)[0])
+    cut_off[other, goal] = -1  # as in an imported scene of several parts
+    env.scene = SceneGraph(bathroom.name, bathroom.observations, bathroom.transitions, cut_off, bathroom.cells,
+                           bathroom.headings, bathroom.goal_candidates)
+    with pytest.raises(ValueError, match=rf"start {other} cannot reach the goal {goal}"):
+        env.reset(options={"start": other, "goal": goal})
+
+
+def test_batched_refuses_bool_and_out_of_range_actions(bathroom):
+    env = BatchedNavigation(bathroom, bathroom.choose_goals(2), 4, seed=0)
+    before = env.state.copy()
+    with pytest.raises(TypeError, match=r"actions must be an integer array of shape \(4,\).* got bool"):
+        env.step(np.array([True, False, True, True]))
+    with pytest.raises(TypeError, match=r"shape \(4,\)"):
+        env.step(np.zeros(3, dtype=np.int64))
+    for bad in ([0, 1, 3, 0], [0, -1, 2, 0]):
+        with pytest.raises(ValueError, match="actions must be 0 .* got values from"):
+            env.step(np.array(bad))
+    np.testing.assert_array_equal(env.state, before)  # nothing was stepped
+    env.step(np.array([0, 1, 2, 0], dtype=np.int32))
