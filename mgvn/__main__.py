@@ -1,34 +1,125 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,scene} ...`` (``--help`` on each)."""
+"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene} ...`` (``--help`` on each).
+
+Every argument is checked before any work starts. An error is one line on
+stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
+traceback instead. Sizes whose memory estimate (:mod:`mgvn.resources`) exceeds
+the machine's are refused, and so are more than
+``mgvn.resources.MAX_WORKERS_PER_CORE`` learner processes per core (more
+processes than cores only warn).
+"""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad command line: reported as one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are :class:`UsageError` (one line, no usage block)."""
+
+    def error(self, message):
+        raise UsageError(message)
+
+
+# ------------------------------------------------------------------ argument types
+
+def _integer(text: str, low: int, what: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {v}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1, "a positive integer")
+
+
+def non_negative_int(text: str) -> int:
+    return _integer(text, 0, "an integer >= 0")
+
+
+def _number(text: str, positive: bool) -> float:
+    what = "a positive number" if positive else "a number >= 0"
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if not math.isfinite(v) or v < 0 or (positive and v == 0):
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    return _number(text, True)
+
+
+def non_negative_float(text: str) -> float:
+    return _number(text, False)
+
+
+def frames_per_scene(text: str) -> int | dict[str, int]:
+    """``--frames`` of fig6: one positive integer for every scene, or a JSON object scene -> positive integer."""
+    from .scenes.spec import CATEGORIES
+
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError:
+        v = None
+    if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+        return v
+    if isinstance(v, dict) and v:
+        unknown = [k for k in v if k not in CATEGORIES]
+        if unknown:
+            raise argparse.ArgumentTypeError(f"unknown scene(s) {unknown} in {text}; "
+                                             f"scenes are {', '.join(CATEGORIES)}")
+        bad = {k: n for k, n in v.items() if isinstance(n, bool) or not isinstance(n, int) or n < 1}
+        if not bad:
+            return v
+        raise argparse.ArgumentTypeError(f"frames must be positive integers, got {json.dumps(bad)}")
+    raise argparse.ArgumentTypeError(f"expected a positive integer or a JSON object of scene -> positive integer "
+                                     f"(e.g. '{{\"Bathroom\": 200000}}'), got {text!r}")
+
+
+# ------------------------------------------------------------------ the parser
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
     from .a3c import METHODS, A3CConfig
     from .nets import MultigoalNet
+    from .scenes.spec import CATEGORIES
 
     d = A3CConfig()
-    p.add_argument("--scene", default=d.scene, help="Bathroom, Bedroom, LivingRoom or Kitchen")
-    p.add_argument("--scene-seed", type=int, default=d.scene_seed)
-    p.add_argument("--num-goals", type=int, default=d.num_goals)
+    p.add_argument("--scene", default=d.scene, choices=list(CATEGORIES))
+    p.add_argument("--scene-seed", type=non_negative_int, default=d.scene_seed)
+    p.add_argument("--num-goals", type=positive_int, default=d.num_goals)
     p.add_argument("--method", default=d.method, choices=list(METHODS))
-    p.add_argument("--frames", type=int, default=d.total_frames, help="total training frames")
-    p.add_argument("--workers", type=int, default=d.num_workers, help="1 = synchronous, reproducible")
-    p.add_argument("--envs-per-worker", type=int, default=d.envs_per_worker)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--rmsprop-eps", type=float, default=d.rmsprop_eps)
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every)
-    p.add_argument("--invdm-coef", type=float, default=d.invdm_coef, help="weight of the InvDM loss (Eq. 5)")
+    p.add_argument("--frames", type=positive_int, default=d.total_frames, help="total training frames")
+    p.add_argument("--workers", type=positive_int, default=d.num_workers, help="1 = synchronous, reproducible")
+    p.add_argument("--envs-per-worker", type=positive_int, default=d.envs_per_worker)
+    p.add_argument("--lr", type=positive_float, default=d.lr)
+    p.add_argument("--rmsprop-eps", type=positive_float, default=d.rmsprop_eps)
+    p.add_argument("--seed", type=non_negative_int, default=d.seed)
+    p.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
+                   help="frames between checkpoints")
+    p.add_argument("--invdm-coef", type=non_negative_float, default=d.invdm_coef,
+                   help="weight of the InvDM loss (Eq. 5)")
     p.add_argument("--init", default=d.init, choices=list(MultigoalNet.INITS), help="network initialisation")
     p.add_argument("--global-clip", action="store_true", help="clip the whole gradient at once, not per part")
-    p.add_argument("--threads", type=int, default=d.threads_per_worker, help="torch threads per worker (0: cores / workers)")
+    p.add_argument("--threads", type=non_negative_int, default=d.threads_per_worker,
+                   help="torch threads per worker (0: cores / workers)")
 
 
 def _config(a) -> "A3CConfig":
@@ -41,81 +132,203 @@ def _config(a) -> "A3CConfig":
                      threads_per_worker=a.threads)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mgvn", description=__doc__)
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("train", help="train one agent and write its result file (resumable)")
+def _add_eval_args(p: argparse.ArgumentParser, frames_flag: str) -> None:
+    p.add_argument(frames_flag, type=positive_int, default=20_000, help="frames of the paper's metric")
+    p.add_argument(frames_flag.replace("frames", "episodes-per-goal"), type=positive_int, default=20,
+                   help="fixed-start episodes per goal for the success rate and SPL")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .a3c import METHODS, A3CConfig
+    from .experiments import FIG6_SCENES
+
+    debug = argparse.ArgumentParser(add_help=False)
+    debug.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                       help="show the traceback of an error instead of one line")
+    ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene}")
+    t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
-    t.add_argument("--eval-frames", type=int, default=20_000)
-    e = sub.add_parser("evaluate", help="evaluate a checkpoint: paper metric, success rate, SPL")
+    _add_eval_args(t, "--eval-frames")
+    e = sub.add_parser("evaluate", parents=[debug], help="evaluate a checkpoint: paper metric, success rate, SPL")
     e.add_argument("checkpoint")
-    e.add_argument("--frames", type=int, default=20_000)
-    e.add_argument("--episodes-per-goal", type=int, default=20)
-    g = sub.add_parser("fig6", help="run (or continue) the Fig. 6 grid")
+    e.add_argument("--scene-file", default=None, metavar="DUMP.h5",
+                   help="the AI2-THOR dump the checkpoint was trained on (mgvn.scenes.load_ai2thor_dump)")
+    _add_eval_args(e, "--frames")
+    g = sub.add_parser("fig6", parents=[debug], help="run (or continue) the Fig. 6 grid")
     g.add_argument("--out", default="results/fig6")
-    g.add_argument("--seeds", type=int, default=3)
-    g.add_argument("--frames", type=json.loads, default=None,
-                   help='frames per scene as JSON, e.g. \'{"Bathroom": 200000}\' (default: mgvn.experiments.FIG6_FRAMES)')
-    g.add_argument("--scenes", nargs="*", default=None)
-    g.add_argument("--goals", nargs="*", type=int, default=None)
-    g.add_argument("--methods", nargs="*", default=None)
-    g.add_argument("--parallel", type=int, default=1, help="runs at once (local processes)")
-    g.add_argument("--workers", type=int, default=2)
-    g.add_argument("--envs-per-worker", type=int, default=8)
-    g.add_argument("--invdm-coef", type=float, default=None,
+    g.add_argument("--seeds", type=positive_int, default=3, help="seeds 0 .. SEEDS-1 of every cell")
+    g.add_argument("--frames", type=frames_per_scene, default=None,
+                   help='training frames: one number for every scene, or JSON per scene, e.g. \'{"Bathroom": 200000}\' '
+                        "(default: mgvn.experiments.FIG6_FRAMES)")
+    g.add_argument("--scenes", nargs="*", default=None, choices=list(FIG6_SCENES))
+    g.add_argument("--goals", nargs="*", type=positive_int, default=None, help="goal counts (default 2 4)")
+    g.add_argument("--methods", nargs="*", default=None, choices=list(METHODS))
+    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
+    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
+    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
+    g.add_argument("--workers", type=positive_int, default=2)
+    g.add_argument("--envs-per-worker", type=positive_int, default=8)
+    g.add_argument("--checkpoint-every", type=positive_int, default=A3CConfig().checkpoint_every,
+                   help="frames between checkpoints of every run")
+    g.add_argument("--invdm-coef", type=non_negative_float, default=None,
                    help="weight of the InvDM loss (Eq. 5) for every run (default: A3CConfig's); "
                         "a grid with another weight needs its own --out, since runs are skipped by name")
-    h = sub.add_parser("diagnose", help="train one agent and trace its features' health (one JSON file)")
+    _add_eval_args(g, "--eval-frames")
+    h = sub.add_parser("diagnose", parents=[debug],
+                       help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
-    h.add_argument("--every", type=int, default=8000, help="frames between rows of the trace")
+    h.add_argument("--every", type=positive_int, default=8000, help="frames between rows of the trace")
     h.add_argument("--out", default="results/diagnostics")
     h.add_argument("--name", default=None, help="file name without .json (default: from the configuration)")
-    s = sub.add_parser("scene", help="build (and cache) a scene and print its summary")
-    s.add_argument("category")
-    s.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
+    s = sub.add_parser("scene", parents=[debug], help="build (and cache) a scene and print its summary")
+    from .scenes.spec import CATEGORIES
 
+    s.add_argument("category", choices=list(CATEGORIES))
+    s.add_argument("--seed", type=non_negative_int, default=0)
+    return ap
+
+
+# ------------------------------------------------------------------ checks before work
+
+def _warn(message: str) -> None:
+    print(f"mgvn: warning: {message}", file=sys.stderr)
+
+
+def _check_out_dir(flag: str, path: str) -> None:
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"{flag} {path} exists and is not a directory")
+
+
+def _check_training(cfg, parallel: int = 1, num_states: int | None = None) -> None:
+    from .resources import check_training
+
+    for w in check_training(cfg, parallel, num_states):
+        _warn(w)
+
+
+def _check_evaluation(frames: int, episodes_per_goal: int, num_goals: int, num_states: int | None = None) -> None:
+    from .resources import _DEFAULT_STATES, check_memory, evaluation_bytes
+
+    check_memory(evaluation_bytes(frames, episodes_per_goal * num_goals, num_states or _DEFAULT_STATES),
+                 f"an evaluation of {frames} frames and {episodes_per_goal} episodes per goal",
+                 "use fewer evaluation frames or episodes per goal")
+
+
+def _grid_frames(frames, scenes) -> dict[str, int]:
+    from .experiments import FIG6_FRAMES
+
+    if frames is None:
+        return dict(FIG6_FRAMES)
+    if isinstance(frames, int):
+        return {s: frames for s in scenes}
+    missing = [s for s in scenes if s not in frames]
+    if missing:
+        raise UsageError(f"--frames gives no frames for scene(s) {', '.join(missing)} (it gives {', '.join(frames)}); "
+                         "give every scene of --scenes, or one number for all")
+    return frames
+
+
+def _make_executor(a):
+    if a.ray_address is not None and a.executor != "ray":
+        raise UsageError("--ray-address is only for --executor ray")
+    try:
+        from .runner import make_executor
+    except ModuleNotFoundError as e:
+        if e.name != f"{__package__}.runner" or a.executor != "local":
+            raise
+        from .experiments import LocalExecutor
+
+        return LocalExecutor(a.parallel)
+    return make_executor(a.executor, parallel=a.parallel, ray_address=a.ray_address)
+
+
+def _checkpoint_scene(cfg, ckpt: str, scene_file: str | None):
+    """The scene a checkpoint's network is evaluated on: its generated room, or ``scene_file``."""
+    from .scenes import load_ai2thor_dump
+    from .scenes.graph import load_scene
+    from .scenes.spec import CATEGORIES
+
+    if scene_file is not None:
+        scene = load_ai2thor_dump(scene_file)
+        if scene.name != cfg.scene:
+            _warn(f"{ckpt} was trained on scene {cfg.scene!r}; evaluating it on {scene.name!r} from {scene_file}")
+        return scene
+    if cfg.scene not in CATEGORIES:
+        raise UsageError(f"{ckpt} was trained on scene {cfg.scene!r}, not one of the generated categories "
+                         f"({', '.join(CATEGORIES)}); give its AI2-THOR dump with --scene-file DUMP.h5")
+    return load_scene(cfg.scene, cfg.scene_seed)
+
+
+# ------------------------------------------------------------------ commands
+
+def _run(a) -> int:
     if a.cmd == "train":
         from .experiments import run_one
 
         cfg = _config(a)
-        path = run_one(cfg, a.out, eval_frames=a.eval_frames, progress=True)
+        cfg.validate()
+        _check_out_dir("--out", a.out)
+        _check_training(cfg)
+        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, cfg.num_goals)
+        path = run_one(cfg, a.out, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal,
+                       progress=True)
         r = json.loads(Path(path).read_text())
         print(f"wrote {path}")
         print(json.dumps(r["final_eval"], indent=1))
     elif a.cmd == "evaluate":
-        from .a3c import A3CConfig, load_checkpoint
+        from .a3c import A3CConfig
         from .envs import resolve_goals
+        from .evaluation import read_checkpoint
         from .experiments import _finite, evaluate_policy
         from .nets import MultigoalNet
-        from .scenes.graph import load_scene
 
-        d = load_checkpoint(a.checkpoint)
+        if a.scene_file is not None and not Path(a.scene_file).is_file():
+            raise UsageError(f"--scene-file {a.scene_file}: no such file")
+        d = read_checkpoint(a.checkpoint)
         fields = {f.name for f in dataclasses.fields(A3CConfig)}
-        raw = {k: v for k, v in json.loads(d["config"]).items() if k in fields}
+        raw = {k: v for k, v in d["config"].items() if k in fields}
         raw["goals"] = tuple(raw["goals"]) if raw.get("goals") else None
-        cfg = A3CConfig(**raw)
-        net = MultigoalNet()
-        net.load_state_dict(d["model"])
-        scene = load_scene(cfg.scene, cfg.scene_seed)
+        try:
+            cfg = A3CConfig(**raw)
+            net = MultigoalNet(init=cfg.init)
+            net.load_state_dict(d["model"])
+        except (TypeError, ValueError, RuntimeError) as e:
+            raise UsageError(f"{a.checkpoint}: not a checkpoint of this mgvn's network "
+                             f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from e
+        scene = _checkpoint_scene(cfg, a.checkpoint, a.scene_file)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
+        _check_evaluation(a.frames, a.episodes_per_goal, len(goals), scene.num_states)
         print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal)), indent=1))
     elif a.cmd == "fig6":
-        from .experiments import FIG6_FRAMES, LocalExecutor, fig6_grid, run_grid
+        from .experiments import FIG6_GOALS, FIG6_SCENES, fig6_grid, run_grid
+        from .scenes.graph import load_scene
 
-        kw = {}
+        scenes = a.scenes or list(FIG6_SCENES)
+        kw = {"scenes": scenes, "checkpoint_every": a.checkpoint_every}
         if a.invdm_coef is not None:
             kw["invdm_coef"] = a.invdm_coef
-        if a.scenes:
-            kw["scenes"] = a.scenes
         if a.goals:
             kw["goal_counts"] = a.goals
         if a.methods:
             kw["methods"] = a.methods
-        cfgs = fig6_grid(a.frames or FIG6_FRAMES, seeds=range(a.seeds), num_workers=a.workers,
+        _check_out_dir("--out", a.out)
+        cfgs = fig6_grid(_grid_frames(a.frames, scenes), seeds=range(a.seeds), num_workers=a.workers,
                          envs_per_worker=a.envs_per_worker, **kw)
-        paths = run_grid(cfgs, a.out, LocalExecutor(a.parallel))
+        for s in scenes:  # every goal count must fit the room, before the first run trains
+            cands = len(load_scene(s, 0).goal_candidates)
+            too_many = sorted({k for k in (a.goals or FIG6_GOALS) if k > cands})
+            if too_many:
+                raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
+        biggest = max(cfgs, key=lambda c: (c.total_frames, c.num_goals))
+        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(a.goals or FIG6_GOALS))
+        executor = _make_executor(a)
+        paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames,
+                         eval_episodes_per_goal=a.eval_episodes_per_goal)
         print(f"{len(paths)} results in {a.out}")
     elif a.cmd == "diagnose":
         import time
@@ -125,8 +338,12 @@ def main(argv=None) -> int:
 
         cfg = _config(a)
         cfg.validate()
+        _check_out_dir("--out", a.out)
+        _check_training(cfg)
         name = a.name or (f"{run_name(cfg)}_{cfg.init}-init_" + ("per-part" if cfg.clip_per_part else "global") +
                           "-clip" + (f"_invdm{cfg.invdm_coef:g}" if cfg.use_invdm else ""))
+        if not name or os.sep in name or name in (".", ".."):
+            raise UsageError(f"--name must be a file name without a directory, got {name!r}")
         t0 = time.time()
         rows = trace_training(cfg, a.every, progress=True)
         path = Path(a.out) / f"{name}.json"
@@ -140,6 +357,33 @@ def main(argv=None) -> int:
         print(f"{sc.name}: {sc.num_states} states, {len(sc.goal_candidates)} goal candidates, "
               f"diameter {int(sc.distances.max())} actions")
     return 0
+
+
+def _one_line(e: BaseException) -> str:
+    text = e.args[0] if isinstance(e, KeyError) and e.args else str(e)
+    text = " ".join(str(text).split())
+    if isinstance(e, (UsageError, ValueError, TypeError, OSError, KeyError, IndexError)):
+        return text or type(e).__name__
+    return f"{type(e).__name__}: {text} (--debug shows the traceback)"
+
+
+def main(argv=None) -> int:
+    """Run the command line ``argv`` (default ``sys.argv[1:]``); return the exit status."""
+    debug = False
+    try:
+        a = build_parser().parse_args(argv)
+        debug = a.debug
+        return _run(a)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("mgvn: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:
+        if debug:
+            raise
+        print(f"mgvn: error: {_one_line(e)}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 if __name__ == "__main__":

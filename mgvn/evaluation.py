@@ -19,6 +19,7 @@ Metrics (each a plain function):
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Sequence
 
 import numpy as np
@@ -198,3 +199,69 @@ def evaluate_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_
         if done.all():
             break
     return EpisodeStats(goals, start, done, length, shortest)
+
+
+# -------------------------------------------------------------------------- checkpoints
+
+CHECKPOINT_KEYS = ("model", "config")  # what evaluating a checkpoint of mgvn.a3c.train needs
+
+
+def read_checkpoint(path) -> dict:
+    """A training checkpoint (:func:`mgvn.a3c.load_checkpoint`) with its ``config`` parsed to a dict.
+
+    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the
+    file and the problem for anything else: not a regular file (checked before it
+    is opened, so a FIFO never blocks), empty, truncated, not a PyTorch file, or
+    a PyTorch file that is not a checkpoint.
+    """
+    import os
+    import pickle
+    import stat
+    import zipfile
+
+    from .a3c import load_checkpoint
+
+    path = str(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such checkpoint file") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a directory" if stat.S_ISDIR(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode) else \
+            "a socket" if stat.S_ISSOCK(st.st_mode) else "a device" if stat.S_ISCHR(st.st_mode) or \
+            stat.S_ISBLK(st.st_mode) else "not a regular file"
+        raise ValueError(f"{path}: is {kind}, not a checkpoint file")
+    if st.st_size == 0:
+        raise ValueError(f"{path}: empty file, not a checkpoint")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        raise ValueError(f"{path}: cannot be read ({e.strerror or e})") from None
+    if not zipfile.is_zipfile(path):
+        if head == b"PK\x03\x04":
+            raise ValueError(f"{path}: truncated checkpoint (the end of its zip archive is missing); "
+                             "was it copied or written completely?")
+        raise ValueError(f"{path}: not a PyTorch checkpoint (written by torch.save, as training does)")
+    try:
+        d = load_checkpoint(path)
+    except pickle.UnpicklingError:  # objects other than tensors and plain data
+        raise ValueError(f"{path}: a PyTorch file holding objects other than tensors and plain data; "
+                         "not an mgvn checkpoint") from None
+    except (RuntimeError, OSError, EOFError, KeyError, ValueError, TypeError, AttributeError) as e:
+        first = (str(e).splitlines() or [type(e).__name__])[0].split(". ")[0]
+        raise ValueError(f"{path}: damaged PyTorch file ({first})") from None
+    if not isinstance(d, dict) or any(k not in d for k in CHECKPOINT_KEYS):
+        holds = f"keys {sorted(map(str, d))[:8]}" if isinstance(d, dict) else f"a {type(d).__name__}"
+        raise ValueError(f"{path}: a PyTorch file but not an mgvn training checkpoint (it holds {holds}; "
+                         f"a checkpoint holds {list(CHECKPOINT_KEYS)})")
+    try:
+        config = json.loads(d["config"])
+    except (TypeError, ValueError):
+        config = None
+    if not isinstance(config, dict) or not isinstance(config.get("scene"), str) or not isinstance(d["model"], dict):
+        raise ValueError(f"{path}: not an mgvn training checkpoint (its 'config' is not the JSON of an A3CConfig "
+                         "or its 'model' is not a state dict)")
+    return {**d, "config": config}

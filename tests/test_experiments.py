@@ -52,7 +52,7 @@ def test_fig6_command_passes_the_invdm_weight_to_every_run(monkeypatch, tmp_path
     from mgvn.__main__ import main
 
     seen = []
-    monkeypatch.setattr(ex, "run_grid", lambda cfgs, out, executor: seen.append((list(cfgs), out)) or [])
+    monkeypatch.setattr(ex, "run_grid", lambda cfgs, out, executor, **kwargs: seen.append((list(cfgs), out)) or [])
     argv = ["fig6", "--out", str(tmp_path), "--seeds", "2", "--scenes", "Bathroom", "--goals", "4",
             "--methods", "invdm", "invdm+mgcl", "--frames", '{"Bathroom": 1000}']
     assert main(argv + ["--invdm-coef", "1"]) == 0
