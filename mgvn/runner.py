@@ -53,6 +53,7 @@ import json
 import multiprocessing
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -673,7 +674,7 @@ class RayExecutor:
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
         self.address, self.num_cpus, self.max_retries, self.temp_dir = address, num_cpus, max_retries, temp_dir
         self._started = False
-        self._remote = None
+        self._own_temp = None
         self.startup_s: float | None = None
 
     def describe(self) -> str:
@@ -690,7 +691,8 @@ class RayExecutor:
         else:
             import ray._private.ray_constants as rc  # private, but the only switch for a loopback-only node
 
-            self.temp_dir = self.temp_dir or tempfile.mkdtemp(prefix="mgvn-ray-")
+            if self.temp_dir is None:  # short: Ray's socket paths under it must stay below 108 characters
+                self.temp_dir = self._own_temp = tempfile.mkdtemp(prefix="mgvn-ray-")
             old_env, old_flag = os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"), rc.ENABLE_RAY_CLUSTER
             # Ray binds every interface unless it thinks it may not form a cluster; then it
             # uses 127.0.0.1 as the node address and binds its servers to it.
@@ -746,6 +748,9 @@ class RayExecutor:
 
             ray.shutdown()
             self._started = False
+            if self._own_temp:
+                shutil.rmtree(self._own_temp, ignore_errors=True)
+                self._own_temp = self.temp_dir = None
 
     def __enter__(self):
         return self
