@@ -5,7 +5,8 @@ stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
 traceback instead. Sizes whose memory estimate (:mod:`mgvn.resources`) exceeds
 the machine's are refused, and so are more than
 ``mgvn.resources.MAX_WORKERS_PER_CORE`` learner processes per core (more
-processes than cores only warn).
+processes than cores only warn); ``fig6 --executor ray`` leaves that to Ray,
+whose nodes are not this machine.
 """
 
 from __future__ import annotations
@@ -323,9 +324,10 @@ def _run(a) -> int:
             too_many = sorted({k for k in (a.goals or FIG6_GOALS) if k > cands})
             if too_many:
                 raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
-        biggest = max(cfgs, key=lambda c: (c.total_frames, c.num_goals))
-        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
-        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(a.goals or FIG6_GOALS))
+        if a.executor == "local":  # a Ray cluster's nodes are not this machine
+            biggest = max(cfgs, key=lambda c: (c.total_frames, c.num_goals))
+            _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+            _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(a.goals or FIG6_GOALS))
         executor = _make_executor(a)
         paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames,
                          eval_episodes_per_goal=a.eval_episodes_per_goal)

@@ -262,3 +262,12 @@ def test_evaluate_a_checkpoint_of_a_generated_room(capsys, checkpoints):
     rc, out, err = cli(["evaluate", str(checkpoints["bath"]), "--frames", "200", "--episodes-per-goal", "1"], capsys)
     assert rc == 0, err
     assert json.loads(out)["greedy"]["episodes"] == 2
+
+
+def test_out_that_is_a_file_refused(capsys, no_work, tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("")
+    for cmd in ("train", "fig6", "diagnose"):
+        rc, _, err = cli([cmd, "--out", str(f)], capsys)
+        assert_one_line_error(rc, err, "--out", str(f), "not a directory")
+    assert no_work == []
