@@ -24,6 +24,7 @@ Implementation details, each marked in the code:
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -33,7 +34,7 @@ import time
 import traceback
 import warnings
 from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import torch
@@ -41,9 +42,10 @@ import torch.multiprocessing as mp
 import torch.nn.functional as F
 
 from .envs import BatchedNavigation, resolve_goals
+from .flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_like
 from .invdm import invdm_batch, invdm_loss
 from .mgcl import relabel_for_goals
-from .nets import MultigoalNet
+from .nets import Encoder, MultigoalNet
 from .scenes.graph import SceneGraph, load_scene
 from .scenes.spec import CATEGORIES
 
@@ -191,8 +193,18 @@ def clip_grad_norm_by_part(net: MultigoalNet, max_norm: float) -> float:
     # gradient was at that update, and the policy's entropy fell to 0.08 by 48k frames (Chapter
     # 3 plots the stored trace). Without InvDM the two differ only in the rare updates whose A3C
     # gradient exceeds the clip (its mean norm was 0.01-0.05 in the same measurement).
-    norms = [torch.nn.utils.clip_grad_norm_(g, max_norm) for g in net.clip_groups().values()]
+    norms = [_clip_grad_norm(params, max_norm) for params in net.clip_groups().values()]
     return float(torch.linalg.vector_norm(torch.stack(norms)))
+
+
+def _clip_grad_norm(params: Sequence[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """``torch.nn.utils.clip_grad_norm_``, in one norm and one scaling where the gradients are one flat tensor."""
+    flat = as_flat([p.grad for p in params])
+    if flat is None:
+        return torch.nn.utils.clip_grad_norm_(params, max_norm)
+    norm = torch.linalg.vector_norm(flat)
+    flat.mul_(torch.clamp(max_norm / (norm + 1e-6), max=1.0))  # what clip_grad_norm_ does
+    return norm
 
 
 # ------------------------------------------------------------------ shared optimizer
@@ -209,19 +221,36 @@ class SharedRMSprop:
         self.params = list(params)
         self.square_avg = list(square_avg)
         self.lr, self.alpha, self.eps, self.inside = lr, alpha, eps, eps_inside_sqrt
+        self._flat = (as_flat(self.params), as_flat(self.square_avg))  # see step()
 
     @staticmethod
     def make_state(params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
-        return [torch.zeros_like(p).share_memory_() for p in params]
+        """Zero statistics shaped like ``params``, in shared memory (views into one flat tensor)."""
+        return views_like(torch.zeros(sum(p.numel() for p in params)).share_memory_(), params)
 
     @torch.no_grad()
     def step(self, grads: Sequence[torch.Tensor]) -> None:
+        flat_p, flat_v = self._flat
+        flat_g = as_flat(grads) if flat_p is not None and flat_v is not None else None
+        if flat_g is not None:  # parameters, statistics and gradients each one tensor: one kernel per line below
+            if getattr(self, "_denom", None) is None:
+                self._denom = torch.empty_like(flat_v)  # reused: a fresh 5 MB buffer per step costs page faults
+            self._rmsprop(flat_p, flat_v, flat_g, self._denom)
+            return
         for p, v, g in zip(self.params, self.square_avg, grads):
             if g is None:  # a part the method does not train (the InvDM head without InvDM)
                 continue
-            v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)
-            denom = (v + self.eps).sqrt_() if self.inside else v.sqrt().add_(self.eps)
-            p.addcdiv_(g, denom, value=-self.lr)
+            self._rmsprop(p, v, g)
+
+    def _rmsprop(self, p: torch.Tensor, v: torch.Tensor, g: torch.Tensor, denom: torch.Tensor | None = None) -> None:
+        v.mul_(self.alpha).addcmul_(g, g, value=1 - self.alpha)
+        if denom is None:
+            denom = torch.empty_like(v)
+        if self.inside:
+            torch.add(v, self.eps, out=denom).sqrt_()
+        else:
+            torch.sqrt(v, out=denom).add_(self.eps)
+        p.addcdiv_(g, denom, value=-self.lr)
 
 
 # ------------------------------------------------------------------ one actor-learner
@@ -249,30 +278,81 @@ def _scene_from_tables(tables: dict, observations: np.ndarray) -> SceneGraph:
                       tables["headings"], tables["goal_candidates"])
 
 
+class Rollout(NamedTuple):
+    """``t_max`` steps of every environment, acted without gradients. Shapes ``(T, B)`` unless noted."""
+
+    states: torch.Tensor  # long: the view in which each action was taken
+    goal_slots: torch.Tensor  # long: the goal acted for, as an index into the learner's goals
+    actions: torch.Tensor  # long
+    rewards: torch.Tensor  # float32
+    dones: torch.Tensor  # bool: the episode ended at this step (goal reached or step cap)
+    episode_starts: torch.Tensor  # bool: an episode began at this step (its LSTM state starts at zero)
+    reached: np.ndarray  # int64: the state each action led to, before any reset (for MgCl)
+    lstm_start: tuple[torch.Tensor, torch.Tensor]  # (B, 256) each: the LSTM state before step 0
+    bootstrap_value: torch.Tensor  # (B,): V(s_T, g_T) after the last step (Eq. 1)
+    goals_reached: int
+    episode_lengths: list[int]
+
+
+class RolloutOutputs(NamedTuple):
+    """The network on a whole rollout at once, with gradients. Shapes ``(T, B, ...)``."""
+
+    features: torch.Tensor  # (T, B, 256): f_s of every state of the rollout
+    goal_features: torch.Tensor  # (G, 256): f_g of every goal of the task
+    lstm_h: torch.Tensor  # (T, B, 256): h_s
+    logits: torch.Tensor  # (T, B, 3)
+    values: torch.Tensor  # (T, B)
+
+
+def _timed(phase: str):
+    """Add the wall time of a :class:`Learner` method to ``learner.timing[phase]``."""
+
+    def wrap(method):
+        @functools.wraps(method)
+        def timed(self, *args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                self.timing[phase] += time.perf_counter() - start
+
+        return timed
+
+    return wrap
+
+
 class Learner:
     """One actor-learner: its environments, its local copy of the network, its memory."""
 
+    PHASES = ("sync", "act", "forward", "backward", "optimizer")
+
     def __init__(self, cfg: A3CConfig, rank: int, scene: SceneGraph, obs_table: torch.Tensor,
-                 goals: np.ndarray, shared_net: MultigoalNet, optimizer: SharedRMSprop):
+                 goals: np.ndarray, shared_net: MultigoalNet, optimizer: SharedRMSprop,
+                 inputs: torch.Tensor | None = None):
         self.cfg, self.rank = cfg, rank
         seed = cfg.seed + 10_000 * rank  # STYLE: one seed in, seed + 10_000 * worker_id per worker
         self.scene, self.obs_table = scene, obs_table  # (N, 84, 84, 3) uint8, shared
+        # the encoder's input for every view, computed once: (N, 3, 84, 84) float32 (may be shared)
+        self.inputs = inputs if inputs is not None else Encoder.preprocess(obs_table)
         self.goals = goals
         self.env = BatchedNavigation(scene, goals, cfg.envs_per_worker, seed=seed, max_episode_steps=cfg.max_episode_steps)
-        self.T = torch.from_numpy(np.asarray(scene.transitions, dtype=np.int64))
+        self.transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
         self.shared_net, self.optimizer = shared_net, optimizer
         torch.manual_seed(seed)
         self.net = MultigoalNet()
+        # parameters and gradients as one tensor each (mgvn.flatparams): one copy to synchronise
+        self._flat_mine, self._flat_grad = flatten_parameters_(self.net), flatten_gradients_(self.net)
+        self._flat_shared = as_flat(list(shared_net.parameters()))
         self.gen = torch.Generator().manual_seed(seed)
         B = cfg.envs_per_worker
         self.lstm_state = self.net.initial_state(B)
-        self.reset_mask = torch.ones(B, dtype=torch.bool)  # episodes that begin at the next step
-        self.goal_slot = {int(g): k for k, g in enumerate(goals)}
-        self.goal_images = obs_table[torch.as_tensor(goals)]
+        self.episode_starts = torch.ones(B, dtype=torch.bool)  # episodes that begin at the next step
+        self.goal_states = torch.as_tensor(goals, dtype=torch.long)  # (G,)
+        self.goal_inputs = self.inputs[self.goal_states]  # (G, 3, 84, 84)
         self.prev_f = None  # features of the last view of the previous rollout (for InvDM)
         self.prev_action = torch.zeros(B, dtype=torch.long)
         self.prev_done = torch.ones(B, dtype=torch.bool)
-        self.timing = {"env": 0.0, "forward": 0.0, "backward": 0.0, "optimizer": 0.0}  # seconds per phase
+        self.timing = dict.fromkeys(self.PHASES, 0.0)  # seconds per phase
 
     # -- state for bit-identical resume of the synchronous mode
     def state_dict(self) -> dict:
@@ -280,7 +360,7 @@ class Learner:
         return {"env_state": torch.from_numpy(e.state.copy()), "env_goal_index": torch.from_numpy(e.goal_index.copy()),
                 "env_steps": torch.from_numpy(e.steps.copy()), "env_rng": json.dumps(e.rng.bit_generator.state),
                 "gen": self.gen.get_state(), "h": self.lstm_state[0], "c": self.lstm_state[1],
-                "reset_mask": self.reset_mask, "prev_f": self.prev_f if self.prev_f is not None else torch.zeros(0),
+                "reset_mask": self.episode_starts, "prev_f": self.prev_f if self.prev_f is not None else torch.zeros(0),
                 "prev_action": self.prev_action, "prev_done": self.prev_done}
 
     def load_state_dict(self, d: dict) -> None:
@@ -292,106 +372,166 @@ class Learner:
         e.rng.bit_generator.state = json.loads(d["env_rng"])
         self.gen.set_state(d["gen"])
         self.lstm_state = (d["h"], d["c"])
-        self.reset_mask = d["reset_mask"]
+        self.episode_starts = d["reset_mask"]
         self.prev_f = d["prev_f"] if d["prev_f"].numel() else None
         self.prev_action, self.prev_done = d["prev_action"], d["prev_done"]
 
     def rollout_and_update(self) -> dict:
         """Algorithm 1 for one rollout of every environment; returns its statistics."""
-        cfg, net, env, clock = self.cfg, self.net, self.env, time.perf_counter
-        t0 = clock()
-        net.load_state_dict(self.shared_net.state_dict())  # synchronise theta' = theta
-        t_env, t1 = 0.0, clock()
-        B, Tm = cfg.envs_per_worker, cfg.t_max
-        h, c = (x.detach() for x in self.lstm_state)
-        f_goals = net.encoder(self.goal_images)  # (G, 256): detail 3, once per rollout
-        feats, h_s_all, logits_all, values_all = [], [], [], []
-        actions = torch.empty(Tm, B, dtype=torch.long)
-        rewards = torch.empty(Tm, B)
-        dones = torch.empty(Tm, B, dtype=torch.bool)
-        next_states = np.empty((Tm, B), dtype=np.int64)
-        goals = np.empty((Tm, B), dtype=np.int64)
-        terminated_count, lengths = 0, []
-        # DEVIATION: with envs_per_worker > 1 the rollout is a fixed window of t_max steps that is
-        # not cut at a terminal; the n-step return restarts at the episode boundary instead (same
-        # targets as A3C's, batched over environments so 16 of them fit on 2 cores).
-        for t in range(Tm):
-            te = clock()
-            s = env.state.copy()
-            obs = self.obs_table[torch.from_numpy(s)]  # gather the views: part of the environment's cost
-            t_env += clock() - te
-            f_s = net.encoder(obs)
-            h, c = net.recur(f_s, (h, c), self.reset_mask)  # detail 4
-            slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
-            logits, value = net.heads(net.h_a(f_s, f_goals[slot]), h)
-            a = torch.multinomial(F.softmax(logits.detach(), -1), 1, generator=self.gen).squeeze(-1)
-            goals[t] = env.goal
-            next_states[t] = self.T[torch.from_numpy(s), a].numpy()  # the state reached, before any reset
-            ep_steps = env.steps + 1
-            te = clock()
-            r = env.step(a.numpy())
-            t_env += clock() - te
-            # DEVIATION: an episode cut by the step cap (5000 actions, SPEC §1 Interpretation) is
-            # treated as terminal in the returns instead of bootstrapping from its last state.
-            done = r.terminated | r.truncated
-            terminated_count += int(r.terminated.sum())
-            lengths.extend(ep_steps[r.terminated].tolist())
-            feats.append(f_s), h_s_all.append(h), logits_all.append(logits), values_all.append(value)
-            actions[t], rewards[t] = a, torch.from_numpy(r.reward)
-            dones[t] = torch.from_numpy(done)
-            self.reset_mask = dones[t].clone()
-        with torch.no_grad():  # bootstrap V(s_T, g_T) (Eq. 1); zeroed below where the episode ended
-            f_T = net.encoder(self.obs_table[torch.from_numpy(env.state)])
-            h_T, _ = net.recur(f_T, (h, c), self.reset_mask)
-            slot = torch.tensor([self.goal_slot[int(g)] for g in env.goal])
-            _, v_T = net.heads(net.h_a(f_T, f_goals[slot]), h_T)
-        self.lstm_state = (h.detach(), c.detach())
-        returns = n_step_returns(rewards, dones, v_T, cfg.gamma)  # detail 2
-        L, V = torch.stack(logits_all), torch.stack(values_all)
-        policy_loss, value_loss, entropy = a3c_losses(L, V, actions, returns)
-        n_samples = Tm * B
-        stats = {"frames": n_samples, "episodes": terminated_count, "episode_lengths": lengths}
+        cfg, net = self.cfg, self.net
+        self.sync_weights()  # theta' = theta
+        rollout = self.act()  # t_max steps of every environment
+        returns = n_step_returns(rollout.rewards, rollout.dones, rollout.bootstrap_value, cfg.gamma)  # Eq. 1
+        out = self.forward(rollout)  # the same steps again, with gradients, in one batch
+        policy_loss, value_loss, entropy = a3c_losses(out.logits, out.values, rollout.actions, returns)  # Eq. 2-4
+        n_samples = rollout.actions.numel()
+        stats = {"frames": n_samples, "episodes": rollout.goals_reached, "episode_lengths": rollout.episode_lengths}
         # MgCl: extra rollouts for the other goals passed on the way (Algorithm 1)
         relabelled = 0
         if cfg.use_mgcl and len(self.goals) > 1:
-            F_s, H_s = torch.stack(feats), torch.stack(h_s_all)
-            for b in range(B):
-                for rl in relabel_for_goals(next_states[:, b], goals[:, b], dones[:, b].numpy(), self.goals, cfg.gamma):
-                    idx = torch.from_numpy(rl.steps)
-                    fg = f_goals[self.goal_slot[rl.goal]].expand(len(idx), -1)
-                    lg, v = net.heads(net.h_a(F_s[idx, b], fg), H_s[idx, b])
-                    pl, vl, en = a3c_losses(lg, v, actions[idx, b], torch.from_numpy(rl.returns))
-                    policy_loss, value_loss, entropy = policy_loss + pl, value_loss + vl, entropy + en
-                    relabelled += len(idx)
+            steps, envs, goal_slots, goal_returns = self.relabel(rollout)
+            if len(steps):
+                logits, values = net.heads(net.h_a(out.features[steps, envs], out.goal_features[goal_slots]),
+                                           out.lstm_h[steps, envs])
+                pl, vl, en = a3c_losses(logits, values, rollout.actions[steps, envs], goal_returns)
+                policy_loss, value_loss, entropy = policy_loss + pl, value_loss + vl, entropy + en
+                relabelled = len(steps)
         stats["relabelled"] = relabelled
         loss = (policy_loss + cfg.value_coef * value_loss - cfg.ent_coef * entropy) / n_samples
         # InvDM (Eq. 5): pairs (x_{t-1}, x_t) labelled a_{t-1}; row 0 pairs with the previous rollout
-        F_all = torch.stack(feats)  # (T, B, 256)
-        before, after, labels, valid = invdm_batch(F_all, actions, dones, self.prev_f, self.prev_action, self.prev_done)
         if cfg.use_invdm:
-            il, acc, n_pairs = invdm_loss(net.invdm_logits(before, after), labels, valid)
-            loss = loss + cfg.invdm_coef * il
-            stats.update(invdm_loss=float(il.detach()), invdm_acc=acc, invdm_pairs=n_pairs)
-        self.prev_f, self.prev_action, self.prev_done = F_all[-1].detach(), actions[-1].clone(), dones[-1].clone()
-        t2 = clock()
-        net.zero_grad(set_to_none=False)
+            before, after, labels, valid = invdm_batch(out.features, rollout.actions, rollout.dones, self.prev_f,
+                                                       self.prev_action, self.prev_done)
+            invdm, accuracy, n_pairs = invdm_loss(net.invdm_logits(before, after), labels, valid)
+            loss = loss + cfg.invdm_coef * invdm
+            stats.update(invdm_loss=float(invdm.detach()), invdm_acc=accuracy, invdm_pairs=n_pairs)
+        self.prev_f, self.prev_action, self.prev_done = (out.features[-1].detach(), rollout.actions[-1].clone(),
+                                                         rollout.dones[-1].clone())
+        grad_norm = self.apply_gradients(loss)  # clipped, then RMSProp on the shared model (Hogwild)
+        stats.update(loss=float(loss.detach()), policy_loss=float(policy_loss.detach()) / n_samples,
+                     value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples,
+                     grad_norm=grad_norm)
+        return stats
+
+    # -- the steps of an update
+
+    @_timed("sync")
+    def sync_weights(self) -> None:
+        """``theta' = theta``: copy the shared parameters into this learner's network."""
+        with torch.no_grad():
+            if self._flat_shared is not None:
+                self._flat_mine.copy_(self._flat_shared)
+                return
+            for mine, shared in zip(self.net.parameters(), self.shared_net.parameters()):
+                mine.copy_(shared)
+
+    @_timed("act")
+    @torch.no_grad()
+    def act(self) -> Rollout:
+        """Step every environment ``t_max`` times with the current policy, without gradients.
+
+        The LSTM state is carried across rollouts and zeroed where an episode begins
+        (detail 4); the goal images are encoded once per rollout (detail 3).
+        """
+        cfg, net, env = self.cfg, self.net, self.env
+        T, B = cfg.t_max, cfg.envs_per_worker
+        # DEVIATION: with envs_per_worker > 1 the rollout is a fixed window of t_max steps that is
+        # not cut at a terminal; the n-step return restarts at the episode boundary instead (same
+        # targets as A3C's, batched over environments so 16 of them fit on 2 cores).
+        states, goal_slots, actions = (torch.empty(T, B, dtype=torch.long) for _ in range(3))
+        rewards, dones, starts = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool), torch.empty(T, B, dtype=torch.bool)
+        reached = np.empty((T, B), dtype=np.int64)
+        goals_reached, lengths = 0, []
+        f_goals = net.encoder(self.goal_inputs)  # (G, 256)
+        lstm_start = h, c = self.lstm_state
+        for t in range(T):
+            states[t], goal_slots[t], starts[t] = torch.from_numpy(env.state), torch.from_numpy(env.goal_index), self.episode_starts
+            f_s = net.encoder(self.inputs[states[t]])
+            h, c = net.recur(f_s, (h, c), starts[t])
+            logits, _ = net.heads(net.h_a(f_s, f_goals[goal_slots[t]]), h)
+            actions[t] = torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1)
+            a = actions[t].numpy()
+            reached[t] = self.transitions[env.state, a]
+            episode_steps = env.steps + 1
+            step = env.step(a)
+            # DEVIATION: an episode cut by the step cap (5000 actions, SPEC §1 Interpretation) is
+            # treated as terminal in the returns instead of bootstrapping from its last state.
+            dones[t] = torch.from_numpy(step.terminated | step.truncated)
+            rewards[t] = torch.from_numpy(step.reward)
+            goals_reached += int(step.terminated.sum())
+            lengths.extend(episode_steps[step.terminated].tolist())
+            self.episode_starts = dones[t].clone()
+        # bootstrap V(s_T, g_T) (Eq. 1); n_step_returns ignores it where the episode ended
+        f_last = net.encoder(self.inputs[torch.from_numpy(env.state)])
+        h_last, _ = net.recur(f_last, (h, c), self.episode_starts)
+        _, bootstrap = net.heads(net.h_a(f_last, f_goals[torch.from_numpy(env.goal_index)]), h_last)
+        self.lstm_state = (h, c)
+        return Rollout(states, goal_slots, actions, rewards, dones, starts, reached, lstm_start, bootstrap,
+                       goals_reached, lengths)
+
+    @_timed("forward")
+    def forward(self, rollout: Rollout) -> RolloutOutputs:
+        """The network on every step of ``rollout`` with gradients: one encoder call for all views.
+
+        The weights have not changed since :meth:`act` (they change only in the update),
+        so this recomputes exactly what acting computed, as one batch of ``T * B`` views and
+        the ``G`` goals instead of ``T`` batches of ``B``: the same gradients, larger kernels.
+        """
+        net = self.net
+        T, B = rollout.actions.shape
+        f = net.encoder(self.inputs[torch.cat([rollout.states.flatten(), self.goal_states])])
+        features, goal_features = f[:T * B].view(T, B, -1), f[T * B:]
+        h, c = rollout.lstm_start
+        lstm_h = []
+        for t in range(T):
+            h, c = net.recur(features[t], (h, c), rollout.episode_starts[t])
+            lstm_h.append(h)
+        lstm_h = torch.stack(lstm_h)
+        logits, values = net.heads(net.h_a(features, goal_features[rollout.goal_slots]), lstm_h)
+        return RolloutOutputs(features, goal_features, lstm_h, logits, values)
+
+    def relabel(self, rollout: Rollout):
+        """MgCl's extra samples of a rollout as index arrays into it: ``(steps, envs, goal_slots, returns)``.
+
+        Each relabelled sample is step ``steps[i]`` of environment ``envs[i]``, acted for
+        another goal, with goal ``goal_slots[i]`` (an index into the goals) and return ``returns[i]``
+        (:func:`mgvn.mgcl.relabel_for_goals`).
+        """
+        acting_goals = self.goals[rollout.goal_slots.numpy()]
+        dones = rollout.dones.numpy()
+        slot_of = {int(g): k for k, g in enumerate(self.goals)}
+        steps, envs, slots, returns = [], [], [], []
+        for b in range(rollout.actions.shape[1]):
+            for rl in relabel_for_goals(rollout.reached[:, b], acting_goals[:, b], dones[:, b], self.goals,
+                                        self.cfg.gamma):
+                steps.append(rl.steps)
+                envs.append(np.full(len(rl.steps), b))
+                slots.append(np.full(len(rl.steps), slot_of[rl.goal]))
+                returns.append(rl.returns)
+        if not steps:
+            empty = torch.zeros(0, dtype=torch.long)
+            return empty, empty, empty, torch.zeros(0)
+        return tuple(torch.from_numpy(np.concatenate(x)) for x in (steps, envs, slots, returns))
+
+    def apply_gradients(self, loss: torch.Tensor) -> float:
+        """Backpropagate ``loss``, clip the gradient, step the shared RMSProp; return the gradient norm."""
+        self._backward(loss)
+        return self._clip_and_step()
+
+    @_timed("backward")
+    def _backward(self, loss: torch.Tensor) -> None:
+        self._flat_grad.zero_()  # every parameter's .grad is a view into it
         loss.backward()
-        t3 = clock()
+
+    @_timed("optimizer")
+    def _clip_and_step(self) -> float:
+        net, cfg = self.net, self.cfg
         if cfg.clip_per_part:
             grad_norm = clip_grad_norm_by_part(net, cfg.max_grad_norm)
         else:
             grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm))
         self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
-        t4 = clock()
-        tm = self.timing
-        tm["env"] += t_env
-        tm["forward"] += (t2 - t1) - t_env
-        tm["backward"] += t3 - t2
-        tm["optimizer"] += (t4 - t3) + (t1 - t0)
-        stats.update(loss=float(loss.detach()), policy_loss=float(policy_loss.detach()) / n_samples,
-                     value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples,
-                     grad_norm=float(grad_norm))
-        return stats
+        return grad_norm
 
 
 # ------------------------------------------------------------------ running learners
@@ -490,6 +630,7 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     scene, goals = _prepare(cfg, scene)
     torch.manual_seed(cfg.seed)
     net = MultigoalNet(init=cfg.init)
+    flatten_parameters_(net)  # the shared model as one tensor (mgvn.flatparams)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
     prior_wall = 0.0
@@ -572,7 +713,8 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stat
     return frames
 
 
-def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q, parent_pid=None):
+def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg, counter, stop, q,
+                 parent_pid=None):
     """Entry point of an asynchronous actor-learner process.
 
     It stops by itself when the training process is gone (killed, say): an orphaned
@@ -581,9 +723,12 @@ def _worker_main(rank, cfg, tables, obs_table, goals, net, square_avg, counter, 
     try:
         torch.set_num_threads(_threads(cfg))
         scene = _scene_from_tables(tables, obs_table.numpy())  # observations stay in shared memory
+        net = MultigoalNet(init="pytorch")  # its values are replaced by the shared model's
+        flatten_parameters_(net, storage=shared_params)  # the shared model, rebuilt on its shared tensor
+        square_avg = views_like(shared_square_avg, list(net.parameters()))
         opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps,
                             cfg.eps_inside_sqrt)
-        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt)
+        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt, inputs=inputs)
         batch = []
         while not stop.is_set():
             if parent_pid is not None and os.getppid() != parent_pid:
@@ -610,11 +755,14 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                elapsed=lambda: 0.0) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
+    inputs = Encoder.preprocess(obs_table).share_memory_()  # the encoder's input table, once for all workers
+    shared_params, shared_square_avg = as_flat(list(net.parameters())), as_flat(square_avg)
     counter = ctx.Value("q", frames)
     stop = ctx.Event()
     q = ctx.Queue()
     tables = _scene_tables(scene)
-    procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, goals, net, square_avg, counter, stop, q, os.getpid()),
+    procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg,
+                                                             counter, stop, q, os.getpid()),
                          daemon=True) for r in range(cfg.num_workers)]
     for p in procs:
         p.start()

@@ -30,8 +30,17 @@ class Encoder(nn.Module):
         self.conv2 = nn.Conv2d(16, 32, kernel_size=4, stride=2)
         self.fc = nn.Linear(32 * 9 * 9, feature_dim)
 
+    @staticmethod
+    def preprocess(images: torch.Tensor) -> torch.Tensor:
+        """``(B, 84, 84, 3) uint8`` -> ``(B, 3, 84, 84) float32`` in [0, 1] (channels-last in memory).
+
+        A trainer applies it once to a scene's whole observation table and gathers from the result.
+        """
+        return images.permute(0, 3, 1, 2).float() * (1.0 / 255.0)
+
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        x = images.permute(0, 3, 1, 2).float() * (1.0 / 255.0)
+        """``images``: ``(B, 84, 84, 3) uint8`` as the environment gives them, or already :meth:`preprocess`-ed."""
+        x = self.preprocess(images) if images.dtype == torch.uint8 else images
         x = F.relu(self.conv1(x))
         x = F.relu(self.conv2(x))
         return F.relu(self.fc(x.flatten(1)))

@@ -1,0 +1,76 @@
+"""Where one actor-learner's time goes, at the Fig. 6 configuration (8 environments, t_max 5, 1 thread).
+
+Each asynchronous worker of a Fig. 6 run is one :class:`mgvn.a3c.Learner` on one
+torch thread; this profiles that learner alone, in-process, so the operator table
+is not blurred by process start-up or Hogwild. Prints frames/s, the wall-clock split
+per phase (the learner's own ``timing``) and the ``torch.profiler`` operator table.
+
+    python benchmarks/profile_train.py --method a3c --scene Bathroom [--rollouts 300] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import mgvn.a3c
+from mgvn.a3c import A3CConfig, Learner, SharedRMSprop, observation_tensor
+from mgvn.nets import MultigoalNet
+from mgvn.scenes.graph import load_scene
+
+
+def make_learner(method: str, scene_name: str, envs: int, num_goals: int = 4):
+    scene = load_scene(scene_name, 0)
+    goals = scene.choose_goals(num_goals)
+    cfg = A3CConfig(scene=scene_name, num_goals=num_goals, num_workers=1, envs_per_worker=envs, method=method, seed=0)
+    torch.manual_seed(0)
+    net = MultigoalNet()
+    if hasattr(mgvn.a3c, "flatten_parameters_"):  # as train() builds its shared model (absent in older trainers)
+        mgvn.a3c.flatten_parameters_(net)
+    sq = SharedRMSprop.make_state(list(net.parameters()))
+    opt = SharedRMSprop(list(net.parameters()), sq, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps)
+    return Learner(cfg, 0, scene, observation_tensor(scene), goals, net, opt)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--method", default="a3c")
+    ap.add_argument("--scene", default="Bathroom")
+    ap.add_argument("--envs", type=int, default=8)
+    ap.add_argument("--rollouts", type=int, default=300)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rows", type=int, default=25)
+    ap.add_argument("--out", default=None, help="write the numbers and the table here (JSON)")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    learner = make_learner(a.method, a.scene, a.envs)
+    for _ in range(20):  # warm-up
+        learner.rollout_and_update()
+    learner.timing = {k: 0.0 for k in learner.timing}
+    n, t0 = 0, time.perf_counter()
+    for _ in range(a.rollouts):
+        n += learner.rollout_and_update()["frames"]
+    wall = time.perf_counter() - t0
+    split = {k: v / wall for k, v in learner.timing.items()}
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        for _ in range(min(100, a.rollouts)):
+            learner.rollout_and_update()
+    table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=a.rows)
+    print(f"{a.method} on {a.scene}, {a.envs} environments, {a.threads} thread(s): {n / wall:,.0f} frames/s")
+    print("split of wall time: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in split.items())
+          + f", other {100 * (1 - sum(split.values())):.0f}%")
+    print(table)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps({"method": a.method, "scene": a.scene, "envs": a.envs, "threads": a.threads,
+                                           "fps": n / wall, "split": split, "table": table}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

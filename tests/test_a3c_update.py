@@ -1,0 +1,131 @@
+"""The trainer's batched update against the paper's algorithm written step by step.
+
+``Learner`` acts without gradients, then runs the network once over the whole
+rollout with gradients (:meth:`mgvn.a3c.Learner.forward`), relabels MgCl's
+samples as index arrays, and keeps its parameters, gradients and RMSProp
+statistics in flat tensors. None of that may change what is computed: the
+gradient of one update must equal the one obtained by encoding every view with
+gradients as it is visited, one MgCl rollout at a time, as Algorithm 1 reads.
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from mgvn.a3c import A3CConfig, Learner, SharedRMSprop, a3c_losses, n_step_returns, observation_tensor
+from mgvn.flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_like
+from mgvn.invdm import invdm_batch, invdm_loss
+from mgvn.mgcl import relabel_for_goals
+from mgvn.nets import MultigoalNet
+
+
+class Capture:
+    """An "optimizer" that records the gradients it is given and changes nothing."""
+
+    def __init__(self):
+        self.grads = []
+
+    def step(self, grads):
+        self.grads.append([g.clone() for g in grads])
+
+
+def _reference_gradient(learner: Learner, rollout, prev) -> list[torch.Tensor]:
+    """Algorithm 1 step by step: every view encoded with gradients when visited (uint8 input path)."""
+    cfg, net, obs = learner.cfg, learner.net, learner.obs_table
+    net.zero_grad(set_to_none=True)
+    f_goals = net.encoder(obs[torch.as_tensor(learner.goals)])
+    h, c = rollout.lstm_start
+    feats, hs, logits, values = [], [], [], []
+    for t in range(cfg.t_max):
+        f_s = net.encoder(obs[rollout.states[t]])
+        h, c = net.recur(f_s, (h, c), rollout.episode_starts[t])
+        lg, v = net.heads(net.h_a(f_s, f_goals[rollout.goal_slots[t]]), h)
+        feats.append(f_s), hs.append(h), logits.append(lg), values.append(v)
+    returns = n_step_returns(rollout.rewards, rollout.dones, rollout.bootstrap_value, cfg.gamma)
+    pl, vl, en = a3c_losses(torch.stack(logits), torch.stack(values), rollout.actions, returns)
+    F_s, H_s = torch.stack(feats), torch.stack(hs)
+    acting_goals = learner.goals[rollout.goal_slots.numpy()]
+    slot = {int(g): k for k, g in enumerate(learner.goals)}
+    n_relabelled = 0
+    for b in range(cfg.envs_per_worker):
+        for rl in relabel_for_goals(rollout.reached[:, b], acting_goals[:, b], rollout.dones[:, b].numpy(),
+                                    learner.goals, cfg.gamma):
+            idx = torch.from_numpy(rl.steps)
+            lg, v = net.heads(net.h_a(F_s[idx, b], f_goals[slot[rl.goal]].expand(len(idx), -1)), H_s[idx, b])
+            p2, v2, e2 = a3c_losses(lg, v, rollout.actions[idx, b], torch.from_numpy(rl.returns))
+            pl, vl, en = pl + p2, vl + v2, en + e2
+            n_relabelled += len(idx)
+    loss = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / rollout.actions.numel()
+    before, after, labels, valid = invdm_batch(F_s, rollout.actions, rollout.dones, *prev)
+    il, _, _ = invdm_loss(net.invdm_logits(before, after), labels, valid)
+    loss = loss + cfg.invdm_coef * il
+    loss.backward()
+    grads = [p.grad.clone() if p.grad is not None else torch.zeros_like(p) for p in net.parameters()]
+    flatten_gradients_(net)  # give the learner back its flat gradient views
+    learner._flat_grad = as_flat([p.grad for p in net.parameters()])
+    return grads, n_relabelled
+
+
+def test_one_update_equals_the_step_by_step_algorithm(bathroom):
+    goals = bathroom.choose_goals(4)
+    # a huge clip leaves the gradient unclipped, so both sides compare the raw gradient
+    cfg = A3CConfig(num_goals=4, method="invdm+mgcl", num_workers=1, envs_per_worker=6, max_grad_norm=1e9, seed=1)
+    torch.manual_seed(0)
+    shared = MultigoalNet()
+    capture = Capture()
+    learner = Learner(cfg, 0, bathroom, observation_tensor(bathroom), goals, shared, capture)
+    rollouts, seen_relabelled = [], 0
+    act = learner.act
+    learner.act = lambda: rollouts.append(act()) or rollouts[-1]
+    for k in range(12):  # several rollouts: episodes end inside them, the InvDM pair 0 comes from the last one
+        prev = (learner.prev_f, learner.prev_action.clone(), learner.prev_done.clone())
+        stats = learner.rollout_and_update()
+        reference, n_relabelled = _reference_gradient(learner, rollouts[-1], prev)
+        assert stats["relabelled"] == n_relabelled
+        seen_relabelled += n_relabelled
+        for g_batched, g_ref in zip(capture.grads[-1], reference):
+            torch.testing.assert_close(g_batched, g_ref, rtol=2e-4, atol=1e-6)
+        # walk the goals: move the shared weights so the next rollout differs
+        with torch.no_grad():
+            for p in shared.parameters():
+                p.add_(torch.randn_like(p) * 1e-3)
+    assert seen_relabelled > 0, "the rollouts must exercise MgCl"
+
+
+def test_flat_rmsprop_equals_the_step_per_tensor_bit_for_bit():
+    torch.manual_seed(0)
+    shapes = [(4, 3), (7,), (2, 5, 3)]
+    params = [torch.randn(s) for s in shapes]
+    grads = [torch.randn(s) for s in shapes]
+    for inside in (False, True):
+        flat_p = torch.cat([p.flatten() for p in params])
+        views_p = views_like(flat_p, params)
+        per_tensor = [p.clone() for p in params]
+        sq_flat, sq_per = SharedRMSprop.make_state(views_p), [torch.zeros(s) for s in shapes]
+        flat_g = torch.cat([g.flatten() for g in grads])
+        a = SharedRMSprop(views_p, sq_flat, 1e-2, 0.9, 1e-5, inside)
+        b = SharedRMSprop(per_tensor, sq_per, 1e-2, 0.9, 1e-5, inside)
+        assert a._flat[0] is not None and b._flat[0] is None  # one takes the flat path, the other not
+        for _ in range(3):
+            a.step(views_like(flat_g, params))
+            b.step(grads)
+        for x, y in zip(views_p, per_tensor):
+            assert torch.equal(x, y)
+
+
+def test_flat_parameters_keep_values_and_gradients_stay_views_after_backward():
+    torch.manual_seed(0)
+    net = MultigoalNet()
+    before = [p.detach().clone() for p in net.parameters()]
+    flat = flatten_parameters_(net)
+    grad = flatten_gradients_(net)
+    for p, q in zip(net.parameters(), before):
+        assert torch.equal(p, q)
+    assert as_flat(list(net.parameters())).data_ptr() == flat.data_ptr()
+    obs = torch.randint(0, 255, (2, 84, 84, 3), dtype=torch.uint8)
+    logits, value, _ = net(obs, obs, net.initial_state(2))
+    (logits.sum() + value.sum()).backward()
+    assert as_flat([p.grad for p in net.parameters()]).data_ptr() == grad.data_ptr()
+    assert grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="1-D"):
+        flatten_parameters_(MultigoalNet(), storage=torch.zeros(3))
