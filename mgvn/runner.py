@@ -748,9 +748,12 @@ class RayExecutor:
 
             ray.shutdown()
             self._started = False
-            if self._own_temp:
+            for _ in range(5):  # Ray's processes may still be writing their last logs
+                if not self._own_temp or not os.path.exists(self._own_temp):
+                    break
                 shutil.rmtree(self._own_temp, ignore_errors=True)
-                self._own_temp = self.temp_dir = None
+                time.sleep(0.2)
+            self._own_temp = self.temp_dir = None
 
     def __enter__(self):
         return self
