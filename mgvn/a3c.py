@@ -642,7 +642,8 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         # a field added after the checkpoint was written takes the value that matches what the
         # code did before it existed
         before = {**dataclasses.asdict(A3CConfig()), **_BEFORE_FIELD_EXISTED}
-        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every")
+        # what only sets the length, the checkpoint interval or the speed may change on a resume
+        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every", "threads_per_worker")
                 and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k]))}
         if diff:
             raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
@@ -811,6 +812,19 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
 
 # ------------------------------------------------------------------ the trained policy
 
+def sample_rows(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row of ``p: (B, A)``, drawn as ``[rng.choice(A, p=row / row.sum()) for row in p]`` would.
+
+    The same uniform draws and the same cumulative-sum rule as ``Generator.choice``, for
+    all rows at once (a Python loop over the rows cost a third of an evaluation).
+    """
+    p = p / p.sum(1, keepdims=True)
+    cdf = p.cumsum(1)
+    cdf /= cdf[:, -1:]
+    u = rng.random(len(p))
+    return np.minimum((cdf <= u[:, None]).sum(1), p.shape[1] - 1)
+
+
 class NetworkPolicy:
     """A trained network as a policy (see :mod:`mgvn.evaluation`): greedy or sampling.
 
@@ -820,17 +834,18 @@ class NetworkPolicy:
     def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True):
         self.net, self.scene, self.greedy = net.eval(), scene, greedy
         self.obs = observation_tensor(scene)
-        self._goal_cache: dict[int, torch.Tensor] = {}
+        self.inputs = Encoder.preprocess(self.obs)  # (N, 3, 84, 84): the encoder's input for every view, once
+        self._goal_row = np.full(scene.num_states, -1, dtype=np.int64)  # state -> row of _goal_table
+        self._goal_table = torch.zeros(0, net.encoder.fc.out_features)
         self.lstm_state = None
         self._reset = None
 
     def _goal_features(self, goals: np.ndarray) -> torch.Tensor:
-        missing = [int(g) for g in np.unique(goals) if int(g) not in self._goal_cache]
-        if missing:
-            f = self.net.encoder(self.obs[torch.tensor(missing)])
-            for g, fg in zip(missing, f):
-                self._goal_cache[g] = fg
-        return torch.stack([self._goal_cache[int(g)] for g in goals])
+        missing = np.unique(goals[self._goal_row[goals] < 0])
+        if len(missing):
+            self._goal_row[missing] = len(self._goal_table) + np.arange(len(missing))
+            self._goal_table = torch.cat([self._goal_table, self.net.encoder(self.inputs[torch.from_numpy(missing)])])
+        return self._goal_table[torch.from_numpy(self._goal_row[goals])]
 
     def reset(self, mask: np.ndarray) -> None:
         mask = torch.as_tensor(np.asarray(mask, dtype=bool))
@@ -844,10 +859,11 @@ class NetworkPolicy:
     def _forward(self, states, goals):
         if self.lstm_state is None or len(self.lstm_state[0]) != len(states):
             self.reset(np.ones(len(states), dtype=bool))
-        f_s = self.net.encoder(self.obs[torch.as_tensor(np.asarray(states))])
+        f_s = self.net.encoder(self.inputs[torch.as_tensor(np.asarray(states, dtype=np.int64))])
         self.lstm_state = self.net.recur(f_s, self.lstm_state, self._reset)
         self._reset = torch.zeros(len(states), dtype=torch.bool)
-        logits, _ = self.net.heads(self.net.h_a(f_s, self._goal_features(np.asarray(goals))), self.lstm_state[0])
+        goal_features = self._goal_features(np.asarray(goals, dtype=np.int64))
+        logits, _ = self.net.heads(self.net.h_a(f_s, goal_features), self.lstm_state[0])
         return logits
 
     def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
@@ -855,7 +871,7 @@ class NetworkPolicy:
         if self.greedy:
             return logits.argmax(-1).numpy()
         p = F.softmax(logits, -1).numpy().astype(np.float64)
-        return np.array([rng.choice(3, p=pi / pi.sum()) for pi in p])
+        return sample_rows(p, rng)
 
     def action_probs(self, states, goals) -> np.ndarray:
         """``(B, 3)`` action probabilities at the next step (advances the LSTM like ``act``)."""

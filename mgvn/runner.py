@@ -546,7 +546,7 @@ def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_
         log_event(out_dir, name, "start", gen=claim.gen, config_hash=identity_hash(identity), resume_frames=frames0)
         res = train(run_cfg, checkpoint=ckpt, progress=progress, callback=claim.check)
         slot = run_cfg.num_workers * run_cfg.threads_per_worker
-        torch.set_num_threads(slot if slot > 0 else max(1, (os.cpu_count() or 1) // max(1, cfg.num_workers)))
+        torch.set_num_threads(slot if slot > 0 else (os.cpu_count() or 1))  # the run's cores, its workers gone
         scene = load_scene(cfg.scene, cfg.scene_seed)
         evaluation = evaluate_policy(res.net, scene, res.goals, eval_frames, eval_episodes_per_goal)
         stats = {k: v for k, v in res.stats.items() if k != "episode_lengths"}

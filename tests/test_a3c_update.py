@@ -83,8 +83,10 @@ def test_one_update_equals_the_step_by_step_algorithm(bathroom):
         reference, n_relabelled = _reference_gradient(learner, rollouts[-1], prev)
         assert stats["relabelled"] == n_relabelled
         seen_relabelled += n_relabelled
-        for g_batched, g_ref in zip(capture.grads[-1], reference):
-            torch.testing.assert_close(g_batched, g_ref, rtol=2e-4, atol=1e-6)
+        for name, g_batched, g_ref in zip(dict(shared.named_parameters()), capture.grads[-1], reference):
+            # equal up to float rounding (sums taken in another order): a wrong index or a missing term is O(1)
+            err = float((g_batched - g_ref).norm() / g_ref.norm().clamp_min(1e-12))
+            assert err < 1e-4, f"rollout {k}, {name}: relative error {err:.2e}"
         # walk the goals: move the shared weights so the next rollout differs
         with torch.no_grad():
             for p in shared.parameters():
@@ -129,3 +131,30 @@ def test_flat_parameters_keep_values_and_gradients_stay_views_after_backward():
     assert grad.abs().sum() > 0
     with pytest.raises(ValueError, match="1-D"):
         flatten_parameters_(MultigoalNet(), storage=torch.zeros(3))
+
+
+def test_sampling_all_rows_at_once_draws_what_generator_choice_draws():
+    from mgvn.a3c import sample_rows
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p = rng.random((40, 3)) ** 3  # unnormalised, some rows nearly one-hot
+        seed = int(rng.integers(1 << 30))
+        ours = sample_rows(p, np.random.default_rng(seed))
+        one_by_one = np.random.default_rng(seed)
+        assert ours.tolist() == [int(one_by_one.choice(3, p=row / row.sum())) for row in p]
+
+
+def test_a_run_resumes_with_another_thread_setting(tmp_path):
+    import dataclasses
+    import os
+
+    from mgvn.a3c import train
+
+    # the setting differs (all cores by name, then 0 = cores / workers), the thread count does not:
+    # torch's first run after a change of thread count rounds differently, which would leak into later tests
+    cfg = A3CConfig(num_goals=2, num_workers=1, envs_per_worker=4, total_frames=400, checkpoint_every=200)
+    ckpt = tmp_path / "run.pt"
+    train(dataclasses.replace(cfg, total_frames=200, threads_per_worker=os.cpu_count()), checkpoint=ckpt, progress=False)
+    resumed = train(cfg, checkpoint=ckpt, progress=False)
+    assert resumed.frames == 400
