@@ -174,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--envs-per-worker", type=positive_int, default=8)
     g.add_argument("--checkpoint-every", type=positive_int, default=A3CConfig().checkpoint_every,
                    help="frames between checkpoints of every run")
+    g.add_argument("--threads", type=non_negative_int, default=0,
+                   help="torch threads per worker of every run (0: the cores given to the run / workers); "
+                        "speed only, not part of a run's identity")
     g.add_argument("--invdm-coef", type=non_negative_float, default=None,
                    help="weight of the InvDM loss (Eq. 5) for every run (default: A3CConfig's); "
                         "a grid with another weight needs its own --out, since runs are skipped by name")
@@ -309,7 +312,7 @@ def _run(a) -> int:
         from .scenes.graph import load_scene
 
         scenes = a.scenes or list(FIG6_SCENES)
-        kw = {"scenes": scenes, "checkpoint_every": a.checkpoint_every}
+        kw = {"scenes": scenes, "checkpoint_every": a.checkpoint_every, "threads_per_worker": a.threads}
         if a.invdm_coef is not None:
             kw["invdm_coef"] = a.invdm_coef
         if a.goals:

@@ -46,6 +46,7 @@ from .flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_
 from .invdm import invdm_batch, invdm_loss
 from .mgcl import relabel_for_goals
 from .nets import Encoder, MultigoalNet
+from .resources import check_memory, training_bytes
 from .scenes.graph import SceneGraph, load_scene
 from .scenes.spec import CATEGORIES
 
@@ -606,6 +607,9 @@ def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
     if cfg.goals is None and cfg.num_goals > len(scene.goal_candidates):
         raise ValueError(f"num_goals={cfg.num_goals} exceeds the {len(scene.goal_candidates)} goal candidates of {scene.name}")
     goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
+    check_memory(training_bytes(cfg, scene.num_states),
+                 f"{cfg.num_workers} worker(s) x {cfg.envs_per_worker} environments, {cfg.total_frames} frames",
+                 "use fewer environments per worker or workers")  # before any process starts
     return scene, goals
 
 

@@ -58,13 +58,14 @@ def training_bytes(cfg, num_states: int | None = None) -> int:
     processes = 1 if learners == 1 else 1 + learners  # the synchronous learner runs in-process
     per_learner = cfg.envs_per_worker * env_bytes(cfg.t_max) + n * n * 5 + n * 36
     curve = (cfg.total_frames // 2000 + 1) * 64  # one count per 2000 frames: list, checkpoint and JSON
-    return processes * PROCESS_BYTES + learners * per_learner + n * VIEW_BYTES + curve
+    inputs = n * VIEW_BYTES * 4  # the encoder's float input for every view, shared by the learners
+    return processes * PROCESS_BYTES + learners * per_learner + n * VIEW_BYTES + inputs + curve
 
 
 def evaluation_bytes(frames: int, episodes: int, num_states: int) -> int:
     """Estimated peak memory of an evaluation of ``frames`` frames and ``episodes`` side-by-side episodes."""
     per_episode = step_bytes_per_env() + VIEW_BYTES * 5 + num_states + 64  # forward pass, start draw
-    return PROCESS_BYTES + frames * 2 + episodes * per_episode + num_states * VIEW_BYTES
+    return PROCESS_BYTES + frames * 2 + episodes * per_episode + num_states * VIEW_BYTES * 5  # uint8 and float tables
 
 
 def machine_memory() -> int:

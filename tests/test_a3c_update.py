@@ -158,3 +158,10 @@ def test_a_run_resumes_with_another_thread_setting(tmp_path):
     train(dataclasses.replace(cfg, total_frames=200, threads_per_worker=os.cpu_count()), checkpoint=ckpt, progress=False)
     resumed = train(cfg, checkpoint=ckpt, progress=False)
     assert resumed.frames == 400
+
+
+def test_the_python_api_refuses_a_size_the_machine_cannot_hold_before_any_work():
+    from mgvn.a3c import train
+
+    with pytest.raises(ValueError, match="memory"):
+        train(A3CConfig(num_workers=1, envs_per_worker=10**9, total_frames=40), progress=False)
