@@ -60,6 +60,12 @@ def main(argv=None) -> int:
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         for _ in range(min(100, a.rollouts)):
             learner.rollout_and_update()
+    averages = sorted(prof.key_averages(), key=lambda e: -e.self_cpu_time_total)
+    profiled = min(100, a.rollouts)
+    total_us = sum(e.self_cpu_time_total for e in averages)
+    rows = [{"op": e.key, "self_ms_per_rollout": e.self_cpu_time_total / 1e3 / profiled,
+             "calls_per_rollout": e.count / profiled, "share": e.self_cpu_time_total / total_us}
+            for e in averages[:max(a.rows, 15)]]
     table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=a.rows)
     print(f"{a.method} on {a.scene}, {a.envs} environments, {a.threads} thread(s): {n / wall:,.0f} frames/s")
     print("split of wall time: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in split.items())
@@ -67,8 +73,13 @@ def main(argv=None) -> int:
     print(table)
     if a.out:
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        import mgvn
+
         Path(a.out).write_text(json.dumps({"method": a.method, "scene": a.scene, "envs": a.envs, "threads": a.threads,
-                                           "fps": n / wall, "split": split, "table": table}, indent=1))
+                                           "rollouts": a.rollouts, "fps": n / wall, "ms_per_rollout": 1e3 * wall / a.rollouts,
+                                           "split": split, "operators": rows, "table": table,
+                                           "mgvn_file": mgvn.__file__, "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                           "torch": torch.__version__}, indent=1))
     return 0
 
 
