@@ -138,18 +138,54 @@ def frames_to_reach(result: dict, fraction: float = 0.25, window: int = 5) -> in
     return int(frames[hit[0]]) if len(hit) else None
 
 
+def _std(values) -> float:
+    """Sample standard deviation over seeds (``ddof=1``); NaN for a single seed."""
+    return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
+
+
 def cell_scores(results: Sequence[dict]) -> dict:
-    """``(scene, num_goals, method) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds."""
+    """``(scene, num_goals, method) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds.
+
+    ``std`` is the sample standard deviation over seeds (``ddof=1``).
+    """
     groups: dict = {}
     for r in results:
         c = r["config"]
         groups.setdefault((c["scene"], c["num_goals"], c["method"]), []).append(run_scores(r))
     out = {}
     for key, rows in groups.items():
-        out[key] = {m: (float(np.mean([x[m] for x in rows])), float(np.std([x[m] for x in rows])), len(rows))
+        out[key] = {m: (float(np.mean([x[m] for x in rows])), _std([x[m] for x in rows]), len(rows))
                     for m in ("final", "mean")}
         out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
     return out
+
+
+def rerun_within_spread(stored: Sequence[dict], rerun: Sequence[dict]) -> list[dict]:
+    """Does a rerun of stored cells learn as the stored runs did? One row per cell and metric.
+
+    For each ``(scene, num_goals, method)`` cell present in both, and each of
+    :func:`run_scores`'s ``mean`` (whole run) and ``final`` (last tenth): the stored
+    runs' mean, sample std and min-max over seeds, the rerun's mean and std, and
+    ``within``: whether the rerun's mean lies within the stored runs' min-max.
+    """
+    def by_cell(results):
+        groups: dict = {}
+        for r in results:
+            c = r["config"]
+            groups.setdefault((c["scene"], c["num_goals"], c["method"]), []).append(run_scores(r))
+        return groups
+
+    a, b = by_cell(stored), by_cell(rerun)
+    rows = []
+    for key in sorted(set(a) & set(b), key=lambda k: (k[0], k[1], FIG6_METHODS.index(k[2]) if k[2] in FIG6_METHODS else 99)):
+        for metric in ("mean", "final"):
+            old, new = [x[metric] for x in a[key]], [x[metric] for x in b[key]]
+            rows.append({"scene": key[0], "num_goals": key[1], "method": key[2], "metric": metric,
+                         "stored_mean": float(np.mean(old)), "stored_std": _std(old), "stored_min": float(min(old)),
+                         "stored_max": float(max(old)), "stored_n": len(old), "rerun_mean": float(np.mean(new)),
+                         "rerun_std": _std(new), "rerun_n": len(new),
+                         "within": bool(min(old) <= np.mean(new) <= max(old))})
+    return rows
 
 
 MARGIN = 0.05  # a difference smaller than this fraction of the oracle's score is a tie

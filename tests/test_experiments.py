@@ -152,3 +152,16 @@ def test_c2_needs_a_gain_larger_by_more_than_the_margin():
     assert c2["verdict"] == "partly"
     assert "2g: Kitchen +0.30 vs Bathroom +0.10;" in c2["measured"]
     assert "4g: Kitchen +0.01 vs Bathroom +0.00 (tie)" in c2["measured"]
+
+
+def test_a_rerun_is_judged_against_the_stored_runs_spread():
+    from mgvn.experiments import rerun_within_spread
+
+    stored = [_result("Bathroom", 2, "a3c", s, [v] * 10) for s, v in enumerate((40, 50, 60))]
+    close = [_result("Bathroom", 2, "a3c", s, [v] * 10) for s, v in enumerate((45, 55, 58))]
+    far = [_result("Bathroom", 2, "a3c", s, [v] * 10) for s, v in enumerate((70, 80, 75))]
+    rows = rerun_within_spread(stored, close)
+    assert [r["metric"] for r in rows] == ["mean", "final"] and all(r["within"] for r in rows)
+    assert rows[0]["stored_std"] == pytest.approx(10.0)  # ddof=1: sqrt(((-10)^2 + 0 + 10^2) / 2)
+    assert not any(r["within"] for r in rerun_within_spread(stored, far))
+    assert rerun_within_spread(stored, [_result("Kitchen", 2, "a3c", 0, [1] * 10)]) == []  # no common cell
