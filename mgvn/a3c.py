@@ -19,6 +19,13 @@ Implementation details, each marked in the code:
 5. RMSProp statistics are shared by all learners (Hogwild, as in A3C).
 6. Workers each run ``threads_per_worker`` torch threads so they never
    oversubscribe the cores.
+7. A rollout is acted without gradients (:meth:`Learner.act`), then the network
+   runs once more over all its views with gradients, as one batch
+   (:meth:`Learner.forward`): the same values, since the weights do not change
+   within a rollout, with larger kernels than ``t_max`` steps of ``envs_per_worker``.
+8. The shared model, each learner's copy, its gradients and the RMSProp
+   statistics are each one flat tensor (:mod:`mgvn.flatparams`): synchronising is
+   one copy and each optimizer operation one kernel.
 """
 
 from __future__ import annotations
@@ -235,7 +242,7 @@ class SharedRMSprop:
         flat_g = as_flat(grads) if flat_p is not None and flat_v is not None else None
         if flat_g is not None:  # parameters, statistics and gradients each one tensor: one kernel per line below
             if getattr(self, "_denom", None) is None:
-                self._denom = torch.empty_like(flat_v)  # reused: a fresh 5 MB buffer per step costs page faults
+                self._denom = torch.empty_like(flat_v)  # reused by every step
             self._rmsprop(flat_p, flat_v, flat_g, self._denom)
             return
         for p, v, g in zip(self.params, self.square_avg, grads):
