@@ -239,14 +239,8 @@ def _grid_frames(frames, scenes) -> dict[str, int]:
 def _make_executor(a):
     if a.ray_address is not None and a.executor != "ray":
         raise UsageError("--ray-address is only for --executor ray")
-    try:
-        from .runner import make_executor
-    except ModuleNotFoundError as e:
-        if e.name != f"{__package__}.runner" or a.executor != "local":
-            raise
-        from .experiments import LocalExecutor
+    from .runner import make_executor
 
-        return LocalExecutor(a.parallel)
     return make_executor(a.executor, parallel=a.parallel, ray_address=a.ray_address)
 
 

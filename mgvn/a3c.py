@@ -230,6 +230,7 @@ class SharedRMSprop:
         self.square_avg = list(square_avg)
         self.lr, self.alpha, self.eps, self.inside = lr, alpha, eps, eps_inside_sqrt
         self._flat = (as_flat(self.params), as_flat(self.square_avg))  # see step()
+        self._denom = torch.empty_like(self._flat[1]) if self._flat[1] is not None else None  # reused by every step
 
     @staticmethod
     def make_state(params: Sequence[torch.Tensor]) -> list[torch.Tensor]:
@@ -241,8 +242,6 @@ class SharedRMSprop:
         flat_p, flat_v = self._flat
         flat_g = as_flat(grads) if flat_p is not None and flat_v is not None else None
         if flat_g is not None:  # parameters, statistics and gradients each one tensor: one kernel per line below
-            if getattr(self, "_denom", None) is None:
-                self._denom = torch.empty_like(flat_v)  # reused by every step
             self._rmsprop(flat_p, flat_v, flat_g, self._denom)
             return
         for p, v, g in zip(self.params, self.square_avg, grads):

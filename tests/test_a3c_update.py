@@ -32,7 +32,6 @@ class Capture:
 def _reference_gradient(learner: Learner, rollout, prev) -> list[torch.Tensor]:
     """Algorithm 1 step by step: every view encoded with gradients when visited (uint8 input path)."""
     cfg, net, obs = learner.cfg, learner.net, learner.obs_table
-    net.zero_grad(set_to_none=True)
     f_goals = net.encoder(obs[torch.as_tensor(learner.goals)])
     h, c = rollout.lstm_start
     feats, hs, logits, values = [], [], [], []
@@ -59,11 +58,9 @@ def _reference_gradient(learner: Learner, rollout, prev) -> list[torch.Tensor]:
     before, after, labels, valid = invdm_batch(F_s, rollout.actions, rollout.dones, *prev)
     il, _, _ = invdm_loss(net.invdm_logits(before, after), labels, valid)
     loss = loss + cfg.invdm_coef * il
-    loss.backward()
-    grads = [p.grad.clone() if p.grad is not None else torch.zeros_like(p) for p in net.parameters()]
-    flatten_gradients_(net)  # give the learner back its flat gradient views
-    learner._flat_grad = as_flat([p.grad for p in net.parameters()])
-    return grads, n_relabelled
+    params = list(net.parameters())
+    grads = torch.autograd.grad(loss, params, allow_unused=True)  # leaves the learner's .grad alone
+    return [g if g is not None else torch.zeros_like(p) for g, p in zip(grads, params)], n_relabelled
 
 
 def test_one_update_equals_the_step_by_step_algorithm(bathroom):
