@@ -98,7 +98,7 @@ def frames_per_scene(text: str) -> int | dict[str, int]:
 # ------------------------------------------------------------------ the parser
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    from .a3c import METHODS, A3CConfig
+    from .a3c import INVDM_UPDATES, METHODS, A3CConfig
     from .nets import MultigoalNet
     from .scenes.spec import CATEGORIES
 
@@ -116,7 +116,9 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--checkpoint-every", type=positive_int, default=d.checkpoint_every,
                    help="frames between checkpoints")
     p.add_argument("--invdm-coef", type=non_negative_float, default=d.invdm_coef,
-                   help="weight of the InvDM loss (Eq. 5)")
+                   help="weight of the InvDM (Eq. 5)")
+    p.add_argument("--invdm-update", default=d.invdm_update, choices=list(INVDM_UPDATES),
+                   help="separate: each loss clipped and normalised on its own; joint: one summed loss")
     p.add_argument("--init", default=d.init, choices=list(MultigoalNet.INITS), help="network initialisation")
     p.add_argument("--global-clip", action="store_true", help="clip the whole gradient at once, not per part")
     p.add_argument("--threads", type=non_negative_int, default=d.threads_per_worker,
@@ -129,7 +131,7 @@ def _config(a) -> "A3CConfig":
     return A3CConfig(scene=a.scene, scene_seed=a.scene_seed, num_goals=a.num_goals, method=a.method,
                      total_frames=a.frames, num_workers=a.workers, envs_per_worker=a.envs_per_worker, lr=a.lr,
                      rmsprop_eps=a.rmsprop_eps, seed=a.seed, checkpoint_every=a.checkpoint_every,
-                     invdm_coef=a.invdm_coef, init=a.init, clip_per_part=not a.global_clip,
+                     invdm_coef=a.invdm_coef, invdm_update=a.invdm_update, init=a.init, clip_per_part=not a.global_clip,
                      threads_per_worker=a.threads)
 
 
@@ -160,7 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_args(e, "--frames")
     g = sub.add_parser("fig6", parents=[debug], help="run (or continue) the Fig. 6 grid")
     g.add_argument("--out", default="results/fig6")
-    g.add_argument("--seeds", type=positive_int, default=3, help="seeds 0 .. SEEDS-1 of every cell")
+    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
+    g.add_argument("--first-seed", type=non_negative_int, default=0,
+                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
     g.add_argument("--frames", type=frames_per_scene, default=None,
                    help='training frames: one number for every scene, or JSON per scene, e.g. \'{"Bathroom": 200000}\' '
                         "(default: mgvn.experiments.FIG6_FRAMES)")
@@ -178,14 +182,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="torch threads per worker of every run (0: the cores given to the run / workers); "
                         "speed only, not part of a run's identity")
     g.add_argument("--invdm-coef", type=non_negative_float, default=None,
-                   help="weight of the InvDM loss (Eq. 5) for every run (default: A3CConfig's); "
+                   help="weight of the InvDM (Eq. 5) for every run (default: A3CConfig's); "
                         "a grid with another weight needs its own --out, since runs are skipped by name")
+    g.add_argument("--invdm-update", default=None, choices=["separate", "joint"],
+                   help="how the InvDM's gradient is combined with A3C's (default: A3CConfig's, separate)")
     _add_eval_args(g, "--eval-frames")
     h = sub.add_parser("diagnose", parents=[debug],
                        help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
     h.add_argument("--every", type=positive_int, default=8000, help="frames between rows of the trace")
-    h.add_argument("--out", default="results/diagnostics")
+    h.add_argument("--out", default=None, help="folder of the trace (default results/diagnostics, "
+                                                "results/diagnostics/gradients with --gradients)")
+    h.add_argument("--gradients", action="store_true",
+                   help="trace A3C's and the InvDM's gradients in the shared layers instead (one synchronous learner)")
     h.add_argument("--name", default=None, help="file name without .json (default: from the configuration)")
     s = sub.add_parser("scene", parents=[debug], help="build (and cache) a scene and print its summary")
     from .scenes.spec import CATEGORIES
@@ -309,12 +318,14 @@ def _run(a) -> int:
         kw = {"scenes": scenes, "checkpoint_every": a.checkpoint_every, "threads_per_worker": a.threads}
         if a.invdm_coef is not None:
             kw["invdm_coef"] = a.invdm_coef
+        if a.invdm_update is not None:
+            kw["invdm_update"] = a.invdm_update
         if a.goals:
             kw["goal_counts"] = a.goals
         if a.methods:
             kw["methods"] = a.methods
         _check_out_dir("--out", a.out)
-        cfgs = fig6_grid(_grid_frames(a.frames, scenes), seeds=range(a.seeds), num_workers=a.workers,
+        cfgs = fig6_grid(_grid_frames(a.frames, scenes), seeds=range(a.first_seed, a.first_seed + a.seeds), num_workers=a.workers,
                          envs_per_worker=a.envs_per_worker, **kw)
         for s in scenes:  # every goal count must fit the room, before the first run trains
             cands = len(load_scene(s, 0).goal_candidates)
@@ -332,20 +343,27 @@ def _run(a) -> int:
     elif a.cmd == "diagnose":
         import time
 
-        from .diagnostics import trace_training
+        from .diagnostics import trace_gradients, trace_training
         from .experiments import _write_json_atomic, provenance, run_name
 
         cfg = _config(a)
         cfg.validate()
-        _check_out_dir("--out", a.out)
+        if a.gradients and cfg.num_workers != 1:
+            raise UsageError(f"--gradients traces one synchronous learner: use --workers 1 (got {cfg.num_workers})")
+        out = a.out or ("results/diagnostics/gradients" if a.gradients else "results/diagnostics")
+        _check_out_dir("--out", out)
         _check_training(cfg)
-        name = a.name or (f"{run_name(cfg)}_{cfg.init}-init_" + ("per-part" if cfg.clip_per_part else "global") +
-                          "-clip" + (f"_invdm{cfg.invdm_coef:g}" if cfg.use_invdm else ""))
+        if a.gradients:
+            default = run_name(cfg) + (f"_{cfg.invdm_update}_invdm{cfg.invdm_coef:g}" if cfg.use_invdm else "")
+        else:
+            default = (f"{run_name(cfg)}_{cfg.init}-init_" + ("per-part" if cfg.clip_per_part else "global") +
+                       "-clip" + (f"_invdm{cfg.invdm_coef:g}" if cfg.use_invdm else ""))
+        name = a.name or default
         if not name or os.sep in name or name in (".", ".."):
             raise UsageError(f"--name must be a file name without a directory, got {name!r}")
         t0 = time.time()
-        rows = trace_training(cfg, a.every, progress=True)
-        path = Path(a.out) / f"{name}.json"
+        rows = (trace_gradients if a.gradients else trace_training)(cfg, a.every, progress=True)
+        path = Path(out) / f"{name}.json"
         _write_json_atomic(path, {"name": name, "config": dataclasses.asdict(cfg), "every_frames": a.every,
                                   "trace": rows, "wall_time_s": time.time() - t0, "provenance": provenance()})
         print(f"trace of {len(rows)} rows in {path}")

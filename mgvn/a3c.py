@@ -64,6 +64,9 @@ METHODS = {  # name -> (InvDM, MgCl); Fig. 6's four configurations
     "invdm+mgcl": (True, True),
 }
 
+INVDM_UPDATES = ("separate", "joint")  # A3CConfig.invdm_update
+INVDM_ONLY_FIELDS = ("invdm_coef", "invdm_update")  # A3CConfig fields that change nothing without InvDM
+
 
 @dataclasses.dataclass(frozen=True)
 class A3CConfig:
@@ -91,9 +94,12 @@ class A3CConfig:
     ent_coef: float = 0.01  # beta, paper Sec. V
     value_coef: float = 0.5  # not given in the paper; the A3C default
     invdm_coef: float = 10.0
-    """Weight of Eq. 5 when InvDM is on; not given in the paper. Chosen under PyTorch's default
-    initialisation, where at 1.0 the encoder died and the InvDM stayed at chance accuracy
-    (0.35) for 300k Bathroom frames (book chapter 3); not swept again since."""
+    """Weight of the InvDM (Eq. 5); not given in the paper. With ``invdm_update="joint"`` it
+    weights the loss; with ``"separate"`` it scales the InvDM's RMSProp step against A3C's."""
+    invdm_update: str = "separate"
+    """How the InvDM's gradient reaches the shared layers (:meth:`Learner.apply_gradients`):
+    ``separate`` (each loss clipped and normalised by RMSProp on its own, steps summed) or
+    ``joint`` (one loss ``L_A3C + invdm_coef * L_InvDM``, one clip, one set of statistics)."""
     lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (SPEC §2)
     rmsprop_alpha: float = 0.99  # paper Sec. V
     # DEVIATION: the paper's "exploration rate 0.1" read as RMSProp's epsilon (SPEC §2) damps
@@ -144,6 +150,8 @@ class A3CConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 problems.append(f"{name} must be a positive integer, got {v!r}")
+        if self.invdm_update not in INVDM_UPDATES:
+            problems.append(f"unknown invdm_update {self.invdm_update!r} (choose one of {', '.join(INVDM_UPDATES)})")
         if self.init not in MultigoalNet.INITS:
             problems.append(f"unknown init {self.init!r} (choose one of {', '.join(MultigoalNet.INITS)})")
         if not 0 < self.gamma <= 1:
@@ -335,7 +343,7 @@ class Learner:
 
     def __init__(self, cfg: A3CConfig, rank: int, scene: SceneGraph, obs_table: torch.Tensor,
                  goals: np.ndarray, shared_net: MultigoalNet, optimizer: SharedRMSprop,
-                 inputs: torch.Tensor | None = None):
+                 inputs: torch.Tensor | None = None, invdm_optimizer: SharedRMSprop | None = None):
         self.cfg, self.rank = cfg, rank
         seed = cfg.seed + 10_000 * rank  # STYLE: one seed in, seed + 10_000 * worker_id per worker
         self.scene, self.obs_table = scene, obs_table  # (N, 84, 84, 3) uint8, shared
@@ -345,6 +353,9 @@ class Learner:
         self.env = BatchedNavigation(scene, goals, cfg.envs_per_worker, seed=seed, max_episode_steps=cfg.max_episode_steps)
         self.transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
         self.shared_net, self.optimizer = shared_net, optimizer
+        self.invdm_optimizer = invdm_optimizer  # the InvDM's own statistics (invdm_update="separate")
+        if cfg.use_invdm and cfg.invdm_update == "separate" and invdm_optimizer is None:
+            raise ValueError('invdm_update="separate" needs an invdm_optimizer (see make_optimizers)')
         torch.manual_seed(seed)
         self.net = MultigoalNet()
         # parameters and gradients as one tensor each (mgvn.flatparams): one copy to synchronise
@@ -406,18 +417,17 @@ class Learner:
         stats["relabelled"] = relabelled
         loss = (policy_loss + cfg.value_coef * value_loss - cfg.ent_coef * entropy) / n_samples
         # InvDM (Eq. 5): pairs (x_{t-1}, x_t) labelled a_{t-1}; row 0 pairs with the previous rollout
+        invdm = None
         if cfg.use_invdm:
             before, after, labels, valid = invdm_batch(out.features, rollout.actions, rollout.dones, self.prev_f,
                                                        self.prev_action, self.prev_done)
             invdm, accuracy, n_pairs = invdm_loss(net.invdm_logits(before, after), labels, valid)
-            loss = loss + cfg.invdm_coef * invdm
             stats.update(invdm_loss=float(invdm.detach()), invdm_acc=accuracy, invdm_pairs=n_pairs)
         self.prev_f, self.prev_action, self.prev_done = (out.features[-1].detach(), rollout.actions[-1].clone(),
                                                          rollout.dones[-1].clone())
-        grad_norm = self.apply_gradients(loss)  # clipped, then RMSProp on the shared model (Hogwild)
+        stats.update(self.apply_gradients(loss, invdm))  # clipped, then RMSProp on the shared model (Hogwild)
         stats.update(loss=float(loss.detach()), policy_loss=float(policy_loss.detach()) / n_samples,
-                     value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples,
-                     grad_norm=grad_norm)
+                     value_loss=float(value_loss.detach()) / n_samples, entropy=float(entropy.detach()) / n_samples)
         return stats
 
     # -- the steps of an update
@@ -520,25 +530,63 @@ class Learner:
             return empty, empty, empty, torch.zeros(0)
         return tuple(torch.from_numpy(np.concatenate(x)) for x in (steps, envs, slots, returns))
 
-    def apply_gradients(self, loss: torch.Tensor) -> float:
-        """Backpropagate ``loss``, clip the gradient, step the shared RMSProp; return the gradient norm."""
-        self._backward(loss)
-        return self._clip_and_step()
+    def apply_gradients(self, a3c_loss: torch.Tensor, invdm_loss: torch.Tensor | None = None) -> dict:
+        """Backpropagate, clip, step the shared RMSProp; return the gradient norms before clipping.
+
+        ``a3c_loss``: Eq. 2-4 per sample; ``invdm_loss``: Eq. 5 per pair, or None without InvDM.
+        ``joint``: one loss ``a3c_loss + invdm_coef * invdm_loss``, clipped and stepped once.
+        ``separate``: each loss's gradient clipped on its own and stepped with its own RMSProp
+        statistics, the InvDM's step scaled by ``invdm_coef``: A3C's step is the one it would
+        get without the InvDM.
+        """
+        cfg = self.cfg
+        if invdm_loss is None or cfg.invdm_update == "joint":
+            self._backward(a3c_loss if invdm_loss is None else a3c_loss + cfg.invdm_coef * invdm_loss)
+            return {"grad_norm": self._clip_and_step(self.optimizer)}
+        # DEVIATION: the paper adds Eq. 5 to the A3C loss. In the encoder and h_a, which both losses
+        # train, the InvDM's gradient (weight 10) was 200-2000 times A3C's on the Bathroom
+        # (results/diagnostics/gradients-*.json): one clip of their sum shrank A3C's part about
+        # 60-fold, and RMSProp statistics dominated by the InvDM shrank A3C's step there again.
+        # Each loss is now clipped and normalised on its own (book chapter 3).
+        self._backward(a3c_loss, retain_graph=True)
+        a3c_norm = self._clip_and_step(self.optimizer)
+        self._backward(invdm_loss)
+        return {"grad_norm": a3c_norm, "invdm_grad_norm": self._clip_and_step(self.invdm_optimizer)}
 
     @_timed("backward")
-    def _backward(self, loss: torch.Tensor) -> None:
+    def _backward(self, loss: torch.Tensor, retain_graph: bool = False) -> None:
         self._flat_grad.zero_()  # every parameter's .grad is a view into it
-        loss.backward()
+        loss.backward(retain_graph=retain_graph)
 
     @_timed("optimizer")
-    def _clip_and_step(self) -> float:
+    def _clip_and_step(self, optimizer: SharedRMSprop) -> float:
         net, cfg = self.net, self.cfg
         if cfg.clip_per_part:
             grad_norm = clip_grad_norm_by_part(net, cfg.max_grad_norm)
         else:
             grad_norm = float(torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm))
-        self.optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
+        optimizer.step([p.grad for p in net.parameters()])  # detail 5: Hogwild on the shared model
         return grad_norm
+
+
+def make_optimizers(cfg: A3CConfig, params: Sequence[torch.Tensor], square_avg: Sequence[torch.Tensor],
+                    invdm_square_avg: Sequence[torch.Tensor] | None) -> tuple[SharedRMSprop, SharedRMSprop | None]:
+    """The shared RMSProp of a learner, and the InvDM's own one (``invdm_square_avg``; None if not used).
+
+    The InvDM's learning rate is ``invdm_coef * lr``: with statistics of its own, a weight on its
+    loss would cancel in ``g / sqrt(v)``, so the weight sets the size of its step instead.
+    """
+    opt = SharedRMSprop(params, square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
+    invdm_opt = None
+    if invdm_square_avg is not None:
+        invdm_opt = SharedRMSprop(params, invdm_square_avg, cfg.lr * cfg.invdm_coef, cfg.rmsprop_alpha,
+                                  cfg.rmsprop_eps, cfg.eps_inside_sqrt)
+    return opt, invdm_opt
+
+
+def separate_invdm(cfg: A3CConfig) -> bool:
+    """Whether the run keeps RMSProp statistics for the InvDM of its own (``invdm_update="separate"``)."""
+    return cfg.use_invdm and cfg.invdm_update == "separate"
 
 
 # ------------------------------------------------------------------ running learners
@@ -588,11 +636,13 @@ def _threads(cfg: A3CConfig) -> int:
 
 
 def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None,
-                     wall_time_s: float = 0.0) -> None:
+                     wall_time_s: float = 0.0, invdm_square_avg=None) -> None:
     """Write a checkpoint atomically; ``wall_time_s`` is the training time of every sitting so far."""
     payload = {"model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
                "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
                "learner": learner_state or {}, "wall_time_s": float(wall_time_s)}
+    if invdm_square_avg is not None:
+        payload["invdm_square_avg"] = [v.clone() for v in invdm_square_avg]
     # a temporary name of this writer's own (host, process, object): two writers never share one
     tmp = path.with_name(f"{path.name}.{platform.node()}.{os.getpid()}.{id(payload):x}.tmp")
     try:
@@ -620,7 +670,7 @@ def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
 
 
 # What mgvn did before these configuration fields were added (read from older checkpoints).
-_BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False}
+_BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False, "invdm_update": "joint"}
 
 
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
@@ -642,6 +692,7 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     net = MultigoalNet(init=cfg.init)
     flatten_parameters_(net)  # the shared model as one tensor (mgvn.flatparams)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
+    invdm_square_avg = SharedRMSprop.make_state(list(net.parameters())) if separate_invdm(cfg) else None
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
     prior_wall = 0.0
     ckpt = Path(checkpoint) if checkpoint else None
@@ -653,13 +704,17 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         # code did before it existed
         before = {**dataclasses.asdict(A3CConfig()), **_BEFORE_FIELD_EXISTED}
         # what only sets the length, the checkpoint interval or the speed may change on a resume
-        diff = {k for k in mine if k not in ("total_frames", "checkpoint_every", "threads_per_worker")
-                and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k]))}
+        ignored = {"total_frames", "checkpoint_every", "threads_per_worker"}
+        ignored |= set(INVDM_ONLY_FIELDS) if not cfg.use_invdm else set()  # they change nothing without InvDM
+        diff = {k for k in mine if k not in ignored and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k]))}
         if diff:
             raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
         net.load_state_dict(d["model"])
         for v, s in zip(square_avg, d["square_avg"]):
             v.copy_(s)
+        if invdm_square_avg is not None:  # written by a run of the same configuration, so present
+            for v, s in zip(invdm_square_avg, d["invdm_square_avg"]):
+                v.copy_(s)
         frames, curve, stats = d["frames"], list(d["curve"]), json.loads(d["stats"])
         learner_state = d["learner"] or None
         prior_wall = float(d.get("wall_time_s", 0.0))  # the sittings before this one
@@ -675,11 +730,11 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     bar = _Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     try:
         if cfg.num_workers == 1:
-            frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
-                               callback, elapsed)
+            frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
+                               learner_state, ckpt, bar, callback, elapsed)
         else:
-            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback,
-                                elapsed)
+            frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
+                                ckpt, bar, callback, elapsed)
     finally:
         bar.close()
     return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats)
@@ -702,11 +757,11 @@ def _accumulate(stats: dict, s: dict) -> None:
         stats[k] = s[k]
 
 
-def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, learner_state, ckpt, bar,
-              callback=None, elapsed=lambda: 0.0) -> int:
+def _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, learner_state,
+              ckpt, bar, callback=None, elapsed=lambda: 0.0) -> int:
     torch.set_num_threads(_threads(cfg))
-    opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
-    learner = Learner(cfg, 0, scene, obs_table, goals, net, opt)
+    opt, invdm_opt = make_optimizers(cfg, list(net.parameters()), square_avg, invdm_square_avg)
+    learner = Learner(cfg, 0, scene, obs_table, goals, net, opt, invdm_optimizer=invdm_opt)
     if learner_state:
         learner.load_state_dict(learner_state)
     next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -719,13 +774,14 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stat
         if callback is not None:
             callback(frames, s, net)
         if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
-            _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict(), elapsed())
+            _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict(), elapsed(),
+                             invdm_square_avg)
             next_ckpt += cfg.checkpoint_every
     return frames
 
 
-def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg, counter, stop, q,
-                 parent_pid=None):
+def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg, shared_invdm_square_avg,
+                 counter, stop, q, parent_pid=None):
     """Entry point of an asynchronous actor-learner process.
 
     It stops by itself when the training process is gone (killed, say): an orphaned
@@ -736,10 +792,10 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
         scene = _scene_from_tables(tables, obs_table.numpy())  # observations stay in shared memory
         net = MultigoalNet(init="pytorch")  # its values are replaced by the shared model's
         flatten_parameters_(net, storage=shared_params)  # the shared model, rebuilt on its shared tensor
-        square_avg = views_like(shared_square_avg, list(net.parameters()))
-        opt = SharedRMSprop(list(net.parameters()), square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps,
-                            cfg.eps_inside_sqrt)
-        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt, inputs=inputs)
+        params = list(net.parameters())
+        invdm_square_avg = None if shared_invdm_square_avg is None else views_like(shared_invdm_square_avg, params)
+        opt, invdm_opt = make_optimizers(cfg, params, views_like(shared_square_avg, params), invdm_square_avg)
+        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt, inputs=inputs, invdm_optimizer=invdm_opt)
         batch = []
         while not stop.is_set():
             if parent_pid is not None and os.getppid() != parent_pid:
@@ -762,18 +818,19 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
         q.put(("error", rank, traceback.format_exc()))
 
 
-def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, stats, ckpt, bar, callback=None,
-               elapsed=lambda: 0.0) -> int:
+def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, ckpt, bar,
+               callback=None, elapsed=lambda: 0.0) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
     inputs = Encoder.preprocess(obs_table).share_memory_()  # the encoder's input table, once for all workers
     shared_params, shared_square_avg = as_flat(list(net.parameters())), as_flat(square_avg)
+    shared_invdm_square_avg = None if invdm_square_avg is None else as_flat(invdm_square_avg)
     counter = ctx.Value("q", frames)
     stop = ctx.Event()
     q = ctx.Queue()
     tables = _scene_tables(scene)
     procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg,
-                                                             counter, stop, q, os.getpid()),
+                                                             shared_invdm_square_avg, counter, stop, q, os.getpid()),
                          daemon=True) for r in range(cfg.num_workers)]
     for p in procs:
         p.start()
@@ -806,7 +863,8 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                 if callback is not None:
                     callback(frames, s, net)
             if ckpt is not None and frames >= next_ckpt:
-                _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed())
+                _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
+                                 invdm_square_avg=invdm_square_avg)
                 next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     finally:
         stop.set()
@@ -816,7 +874,8 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, frames, curve, sta
                 p.terminate()
                 p.join()
     if ckpt is not None:
-        _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed())
+        _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
+                         invdm_square_avg=invdm_square_avg)
     return frames
 
 

@@ -65,7 +65,7 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from .a3c import A3CConfig, NetworkPolicy, load_checkpoint, train
+from .a3c import INVDM_ONLY_FIELDS, METHODS, A3CConfig, NetworkPolicy, load_checkpoint, train
 from .diagnostics import feature_health
 from .evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
 from .scenes.graph import load_scene
@@ -199,7 +199,14 @@ def run_identity(cfg: A3CConfig, eval_frames: int = DEFAULT_EVAL_FRAMES,
     """Everything that determines a run's result: the configuration but :data:`IDENTITY_EXCLUDED`, and the evaluation."""
     d = {k: _norm(k, v) for k, v in dataclasses.asdict(cfg).items() if k not in IDENTITY_EXCLUDED}
     d["eval_frames"], d["eval_episodes_per_goal"] = int(eval_frames), int(eval_episodes_per_goal)
-    return d
+    return _without_unused_fields(d)
+
+
+def _without_unused_fields(identity: dict) -> dict:
+    """``identity`` without the InvDM's fields where the method has no InvDM (they change nothing there)."""
+    if METHODS.get(identity.get("method"), (True,))[0]:
+        return identity
+    return {k: v for k, v in identity.items() if k not in INVDM_ONLY_FIELDS}
 
 
 def identity_hash(identity: dict) -> str:
@@ -213,6 +220,8 @@ def identity_hash(identity: dict) -> str:
 # initialisation and one global clip (as mgvn.a3c assumes for old checkpoints).
 _HARDWIRED_ORTHOGONAL = ("3c3f3b6", "4c409e2", "6ef13e5", "e612a82", "ae8ffc5")
 _LEGACY_BEFORE_FIELDS = {"init": "pytorch", "clip_per_part": False}
+# Results written before ``invdm_update`` was a field: every one summed the two losses.
+_LEGACY_JOINT = {"invdm_update": "joint"}
 
 
 def stored_identity(payload: dict) -> dict:
@@ -227,10 +236,12 @@ def stored_identity(payload: dict) -> dict:
     for k, before in _LEGACY_BEFORE_FIELDS.items():
         if k not in raw:
             raw[k] = _FIELD_DEFAULTS[k] if commit[:7] in _HARDWIRED_ORTHOGONAL else before
+    for k, before in _LEGACY_JOINT.items():
+        raw.setdefault(k, before)
     d = {k: _norm(k, raw.get(k, default)) for k, default in _FIELD_DEFAULTS.items() if k not in IDENTITY_EXCLUDED}
     d["eval_frames"] = int(payload.get("eval_frames", DEFAULT_EVAL_FRAMES))
     d["eval_episodes_per_goal"] = int(payload.get("eval_episodes_per_goal", DEFAULT_EVAL_EPISODES_PER_GOAL))
-    return d
+    return _without_unused_fields(d)
 
 
 def identity_diff(stored: dict, asked: dict) -> list[tuple[str, object, object]]:

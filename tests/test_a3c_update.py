@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from mgvn.a3c import A3CConfig, Learner, SharedRMSprop, a3c_losses, n_step_returns, observation_tensor
+from mgvn.a3c import (A3CConfig, Learner, SharedRMSprop, a3c_losses, make_optimizers, n_step_returns,
+                      observation_tensor)
 from mgvn.flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_like
 from mgvn.invdm import invdm_batch, invdm_loss
 from mgvn.mgcl import relabel_for_goals
@@ -66,7 +67,8 @@ def _reference_gradient(learner: Learner, rollout, prev) -> list[torch.Tensor]:
 def test_one_update_equals_the_step_by_step_algorithm(bathroom):
     goals = bathroom.choose_goals(4)
     # a huge clip leaves the gradient unclipped, so both sides compare the raw gradient
-    cfg = A3CConfig(num_goals=4, method="invdm+mgcl", num_workers=1, envs_per_worker=6, max_grad_norm=1e9, seed=1)
+    cfg = A3CConfig(num_goals=4, method="invdm+mgcl", num_workers=1, envs_per_worker=6, max_grad_norm=1e9, seed=1,
+                    invdm_update="joint")  # the summed loss, as Algorithm 1 reads
     torch.manual_seed(0)
     shared = MultigoalNet()
     capture = Capture()
@@ -162,3 +164,66 @@ def test_the_python_api_refuses_a_size_the_machine_cannot_hold_before_any_work()
 
     with pytest.raises(ValueError, match="memory"):
         train(A3CConfig(num_workers=1, envs_per_worker=10**9, total_frames=40), progress=False)
+
+
+def _learner(cfg, scene, goals, optimizer, invdm_optimizer=None, net_seed=0):
+    torch.manual_seed(net_seed)
+    shared = MultigoalNet()
+    flatten_parameters_(shared)
+    return Learner(cfg, 0, scene, observation_tensor(scene), goals, shared, optimizer, invdm_optimizer=invdm_optimizer)
+
+
+def test_separate_update_gives_a3c_the_gradient_it_has_without_invdm(bathroom):
+    """With ``invdm_update="separate"`` A3C's clipped gradient is the one the same learner gets without InvDM,
+    and the InvDM's reaches only the encoder, ``h_a`` and its own head."""
+    goals = bathroom.choose_goals(4)
+    base = dict(num_goals=4, num_workers=1, envs_per_worker=6, seed=1)
+    a3c_only, a3c_part, invdm_part = Capture(), Capture(), Capture()
+    without = _learner(A3CConfig(method="mgcl", **base), bathroom, goals, a3c_only)
+    with_invdm = _learner(A3CConfig(method="invdm+mgcl", invdm_update="separate", **base), bathroom, goals, a3c_part,
+                          invdm_part)
+    names = list(dict(without.shared_net.named_parameters()))
+    invdm_reaches = {n.split(".")[0] for n in names} - {"lstm", "policy", "value"}
+    for k in range(6):  # Capture changes no weight, so both learners act the same rollouts
+        s0, s1 = without.rollout_and_update(), with_invdm.rollout_and_update()
+        assert s0["grad_norm"] == pytest.approx(s1["grad_norm"], rel=1e-5)
+        assert s1["invdm_grad_norm"] > 0
+        for name, g0, g1, gi in zip(names, a3c_only.grads[-1], a3c_part.grads[-1], invdm_part.grads[-1]):
+            torch.testing.assert_close(g1, g0, rtol=1e-5, atol=1e-8, msg=f"update {k}, {name}")
+            if name.split(".")[0] not in invdm_reaches:
+                assert float(gi.abs().max()) == 0.0, f"the InvDM's gradient reached {name}"
+        assert all(float(g.norm()) <= 0.5 + 1e-5 for g in invdm_part.grads[-1])  # clipped on its own
+
+
+def test_separate_update_with_zero_invdm_weight_trains_exactly_like_no_invdm(bathroom):
+    """Real shared RMSProp: an InvDM whose step is weighted 0 leaves A3C's training unchanged, update after update
+    (under ``joint`` the same InvDM would take over the clip and the statistics)."""
+    goals = bathroom.choose_goals(2)
+    base = dict(num_goals=2, num_workers=1, envs_per_worker=4, seed=2)
+    learners = []
+    for cfg in (A3CConfig(method="a3c", **base), A3CConfig(method="invdm", invdm_coef=0.0, **base)):
+        torch.manual_seed(0)
+        shared = MultigoalNet()
+        flatten_parameters_(shared)
+        params = list(shared.parameters())
+        opt, invdm_opt = make_optimizers(cfg, params, SharedRMSprop.make_state(params),
+                                         SharedRMSprop.make_state(params) if cfg.use_invdm else None)
+        learners.append(Learner(cfg, 0, bathroom, observation_tensor(bathroom), goals, shared, opt,
+                                invdm_optimizer=invdm_opt))
+    for _ in range(8):
+        for learner in learners:
+            learner.rollout_and_update()
+    a, b = (torch.cat([p.detach().flatten() for p in lr.shared_net.parameters()]) for lr in learners)
+    assert float((a - b).abs().max()) < 1e-6
+    assert float(learners[1].invdm_optimizer.square_avg[0].abs().max()) > 0  # the InvDM did compute its gradient
+
+
+def test_the_invdm_step_is_its_weight_times_the_learning_rate_times_a_normalised_gradient():
+    cfg = A3CConfig(method="invdm", invdm_coef=3.0, lr=1e-3, rmsprop_alpha=0.99, rmsprop_eps=1e-5)
+    p = torch.zeros(4)
+    _, invdm_opt = make_optimizers(cfg, [p], [torch.zeros(4)], [torch.zeros(4)])
+    g = torch.tensor([2.0, -0.5, 1e-3, 0.0])
+    invdm_opt.step([g])
+    v = 0.01 * g ** 2  # (1 - alpha) g^2 from zero statistics
+    torch.testing.assert_close(p, -3.0 * 1e-3 * g / (v.sqrt() + 1e-5))
+    assert make_optimizers(A3CConfig(method="invdm"), [p], [torch.zeros(4)], None)[1] is None

@@ -271,3 +271,11 @@ def test_out_that_is_a_file_refused(capsys, no_work, tmp_path):
         rc, _, err = cli([cmd, "--out", str(f)], capsys)
         assert_one_line_error(rc, err, "--out", str(f), "not a directory")
     assert no_work == []
+
+
+def test_gradient_trace_needs_one_synchronous_learner_and_unknown_update_is_refused(capsys, no_work):
+    rc, _, err = cli(["diagnose", "--gradients", "--workers", "2"], capsys)
+    assert_one_line_error(rc, err, "--workers 1")
+    rc, _, err = cli(["fig6", "--invdm-update", "summed"], capsys)
+    assert rc == 2 and "invalid choice: 'summed'" in err
+    assert no_work == []

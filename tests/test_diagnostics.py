@@ -87,3 +87,23 @@ def test_diagnose_command_writes_a_trace_with_provenance(tmp_path):
     d = json.loads((tmp_path / "t.json").read_text())
     assert len(d["trace"]) == 2 and d["config"]["init"] == "pytorch" and not d["config"]["clip_per_part"]
     assert d["provenance"]["torch"]
+
+
+def test_the_gradient_trace_shows_the_joint_clip_shrinking_a3c_and_the_separate_update_not():
+    from mgvn.a3c import A3CConfig
+    from mgvn.diagnostics import trace_gradients
+
+    base = dict(scene="Bathroom", num_goals=2, num_workers=1, envs_per_worker=4, total_frames=800, seed=0)
+    joint = trace_gradients(A3CConfig(method="invdm", invdm_update="joint", invdm_coef=10.0, **base), every_frames=400)
+    separate = trace_gradients(A3CConfig(method="invdm", invdm_update="separate", **base), every_frames=400)
+    alone = trace_gradients(A3CConfig(method="a3c", **base), every_frames=400)
+    assert [r["frames"] for r in joint] == [400, 800] and all(r["updates"] == 20 for r in joint)
+    # weight 10: the InvDM's trunk gradient dwarfs A3C's, and one clip of the sum scales A3C's down with it
+    assert all(r["invdm_norm"] > 10 * r["a3c_norm"] and r["a3c_clip_scale"] < 0.5 for r in joint)
+    assert all(r["a3c_step_ratio"] < 0.5 for r in joint)
+    for rows in (separate, alone):  # A3C's step is the one it makes on its own
+        assert all(r["a3c_step_ratio"] == pytest.approx(1.0) for r in rows)
+    assert all(r["invdm_norm"] == 0 and r["invdm_step"] == 0 for r in alone)
+    assert all(r["invdm_step"] > 0 for r in separate)
+    with pytest.raises(ValueError, match="num_workers must be 1"):
+        trace_gradients(A3CConfig(method="invdm", num_workers=2))

@@ -72,8 +72,13 @@ def test_identity_is_the_whole_configuration_but_bookkeeping_and_includes_the_ev
     base = run_identity(tiny(), **EVAL)
     assert run_identity(dataclasses.replace(tiny(), checkpoint_every=123, threads_per_worker=2), **EVAL) == base
     for change in (dict(total_frames=2000), dict(num_workers=2), dict(envs_per_worker=8), dict(lr=1e-3),
-                   dict(invdm_coef=1.0), dict(goals=(3, 7))):
+                   dict(goals=(3, 7)), dict(method="invdm")):
         assert identity_hash(run_identity(dataclasses.replace(tiny(), **change), **EVAL)) != identity_hash(base), change
+    # the InvDM's weight and update rule are part of an InvDM run's identity, and of no other
+    invdm = run_identity(tiny("invdm"), **EVAL)
+    for change in (dict(invdm_coef=1.0), dict(invdm_update="joint")):
+        assert run_identity(tiny("invdm", **change), **EVAL) != invdm, change
+        assert run_identity(tiny(**change), **EVAL) == base, change
     assert run_identity(tiny(), eval_frames=401, eval_episodes_per_goal=2) != base
     assert run_identity(tiny(), eval_frames=400, eval_episodes_per_goal=3) != base
     assert set(runner.IDENTITY_EXCLUDED) == {"checkpoint_every", "threads_per_worker"}
@@ -86,7 +91,9 @@ def test_identity_is_the_whole_configuration_but_bookkeeping_and_includes_the_ev
 
 def test_the_stored_fig6_results_are_recognised_and_left_untouched():
     before = sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir())
-    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8), RESULTS_DIR / "fig6")
+    # the stored grid's InvDM runs summed the two losses (invdm_update="joint")
+    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8, invdm_update="joint"),
+                         RESULTS_DIR / "fig6")
     assert len(status) == 96 and set(status.values()) == {"done"}
     assert sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir()) == before
     # a result from before `init` was a field: its commit had orthogonal weights and per-part clipping hard-wired ...
@@ -96,6 +103,8 @@ def test_the_stored_fig6_results_are_recognised_and_left_untouched():
     # ... while older ones used PyTorch's defaults and one global clip
     older = json.loads((RESULTS_DIR / "fig6-pytorch-init" / "Bathroom-s0_2goals_invdm_seed0.json").read_text())
     assert stored_identity(older)["init"] == "pytorch" and stored_identity(older)["clip_per_part"] is False
+    # every InvDM result from before `invdm_update` was a field summed the two losses
+    assert "invdm_update" not in older["config"] and stored_identity(older)["invdm_update"] == "joint"
     with pytest.raises(RunConflictError, match=r"total_frames: 300000 there, 1000 asked"):
         grid_status(fig6_grid({"Bathroom": 1000}, seeds=range(1), scenes=("Bathroom",)), RESULTS_DIR / "fig6")
 
