@@ -544,10 +544,11 @@ class Learner:
             self._backward(a3c_loss if invdm_loss is None else a3c_loss + cfg.invdm_coef * invdm_loss)
             return {"grad_norm": self._clip_and_step(self.optimizer)}
         # DEVIATION: the paper adds Eq. 5 to the A3C loss. In the encoder and h_a, which both losses
-        # train, the InvDM's gradient (weight 10) was 200-2000 times A3C's on the Bathroom
-        # (results/diagnostics/gradients-*.json): one clip of their sum shrank A3C's part about
-        # 60-fold, and RMSProp statistics dominated by the InvDM shrank A3C's step there again.
-        # Each loss is now clipped and normalised on its own (book chapter 3).
+        # train, the InvDM's gradient (weight 10) was 15-135 times A3C's over the first 20k frames
+        # of the Bathroom with 4 goals (medians per 4k frames, results/diagnostics/gradients/): one
+        # clip of their sum scaled A3C's part by 0.02-0.1, and with RMSProp statistics filled by the
+        # InvDM, A3C's step there was 3-14% of the step it makes alone. Each loss is now clipped
+        # and normalised on its own (book chapter 3).
         self._backward(a3c_loss, retain_graph=True)
         a3c_norm = self._clip_and_step(self.optimizer)
         self._backward(invdm_loss)

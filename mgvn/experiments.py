@@ -215,7 +215,10 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     """Claims C1-C5 (SPEC §9) against the stored runs.
 
     Each row: ``claim``, ``measured`` (the numbers compared, mean over seeds of
-    ``metric``), ``verdict`` (``holds``, ``partly``, ``fails`` or ``not measured``).
+    ``metric``), ``verdict`` (``holds``, ``partly (w/n)``, ``fails`` or ``not measured``),
+    ``wins`` and ``cells``: in how many of the cells measured the claim holds. A claim about
+    every cell holds only where it holds cell by cell; a difference within :data:`MARGIN` of
+    the oracle is a tie, which is not a win.
     """
     cells = cell_scores(results)
     sg = sorted({(s, k) for s, k, _ in cells})
@@ -223,7 +226,7 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     def verdict(w, n):
         if n == 0:
             return "not measured"
-        return "holds" if w == n else ("fails" if w == 0 else "partly")
+        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
 
     rows = []
     for cid, text, better, worse in (("C1", "A3C+InvDM beats A3C in every scene and goal count", "invdm", "a3c"),
@@ -231,14 +234,22 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
         w, n, notes = _compare(cells, sg, better, worse, metric)
         rows.append({"claim": cid, "text": text,
                      "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else f"needs {better} and {worse} runs",
-                     "verdict": verdict(w, n)})
-    w1, n1, notes1 = _compare(cells, sg, "invdm+mgcl", "invdm", metric)
-    w2, n2, notes2 = _compare(cells, sg, "invdm+mgcl", "mgcl", metric)
-    vs = [f"vs {name} {w}/{n}: " + "; ".join(notes)
-          for name, w, n, notes in (("InvDM", w1, n1, notes1), ("MgCl", w2, n2, notes2)) if n]
+                     "verdict": verdict(w, n), "wins": w, "cells": n})
+    # C5, cell by cell: a cell counts only where InvDM+MgCl beats both InvDM and MgCl in it
+    w, n, notes = 0, 0, []
+    for s, k in sg:
+        both, a = [cells.get((s, k, m)) for m in ("invdm", "mgcl")], cells.get((s, k, "invdm+mgcl"))
+        if a is None or None in both:
+            continue
+        n += 1
+        margin = MARGIN * a["oracle"]
+        gaps = [a[metric][0] - b[metric][0] for b in both]
+        w += all(g > margin for g in gaps)
+        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs InvDM {both[0][metric][0]:.0f}{_tag(gaps[0], margin)}, "
+                     f"MgCl {both[1][metric][0]:.0f}{_tag(gaps[1], margin)}")
     rows.append({"claim": "C5", "text": "InvDM+MgCl beats InvDM and MgCl alone in every cell",
-                 "measured": " — ".join(vs) or "needs invdm+mgcl runs beside invdm or mgcl runs",
-                 "verdict": verdict(w1 + w2, n1 + n2)})
+                 "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else "needs invdm+mgcl, invdm and mgcl runs",
+                 "verdict": verdict(w, n), "wins": w, "cells": n})
 
     def gain(scene, k):
         a, b = cells.get((scene, k, "invdm")), cells.get((scene, k, "a3c"))
@@ -254,9 +265,11 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
                  "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}{_tag(g1 - g2, MARGIN, 'smaller')}"
                                        for g1, g2, k in pairs)
-                             or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs))})
-    # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. It holds
-    # where A3C drops by more than MARGIN and A3C+InvDM drops less, by more than MARGIN.
+                             or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs)),
+                 "wins": w, "cells": len(pairs)})
+    # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. "A3C drops
+    # sharply, A3C+InvDM holds": A3C drops by more than MARGIN and A3C+InvDM by at most MARGIN.
+    # Where A3C does not learn even with 2 goals it has nothing to drop from: inconclusive.
     notes, w, n = [], 0, 0
     for s in sorted({s for s, _ in sg}):
         drop = {}
@@ -265,13 +278,17 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
             if two and four:
                 drop[m] = two[metric][0] / max(two["oracle"], 1e-9) - four[metric][0] / max(four["oracle"], 1e-9)
         if len(drop) == 2:
-            two = cells[(s, 2, "invdm")]
-            if two[metric][0] <= MARGIN * two["oracle"]:  # InvDM never learned with 2 goals: nothing can "hold"
-                notes.append(f"{s}: InvDM did not learn with 2 goals ({two[metric][0]:.0f}); inconclusive")
+            two = cells[(s, 2, "a3c")]
+            if two[metric][0] <= MARGIN * two["oracle"]:
+                notes.append(f"{s}: A3C did not learn with 2 goals ({two[metric][0]:.0f}); inconclusive")
                 continue
             n += 1
-            w += drop["a3c"] > MARGIN and drop["a3c"] - drop["invdm"] > MARGIN
-            notes.append(f"{s}: drop from 2 to 4 goals, per oracle: A3C {drop['a3c']:.2f}, InvDM {drop['invdm']:.2f}")
-    rows.append({"claim": "C3", "text": "going from 2 to 4 goals, A3C drops more than A3C+InvDM",
-                 "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n)})
+            w += drop["a3c"] > MARGIN and drop["invdm"] <= MARGIN
+            notes.append(f"{s}: drop from 2 to 4 goals, per oracle: A3C {drop['a3c']:.2f}, InvDM {drop['invdm']:.2f}"
+                         + ("" if drop["a3c"] > MARGIN else " (A3C holds too)")
+                         + ("" if drop["invdm"] <= MARGIN else " (InvDM drops)"))
+    rows.append({"claim": "C3", "text": "going from 2 to 4 goals, A3C drops sharply while A3C+InvDM holds "
+                                        f"(drops by at most {MARGIN:.0%} of the oracle)",
+                 "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n),
+                 "wins": w, "cells": n})
     return sorted(rows, key=lambda r: r["claim"])

@@ -26,7 +26,8 @@ def test_claims_are_judged_from_the_numbers():
             rs.append(_result("Bathroom", k, "invdm+mgcl", seed, [80] * 10))
     claims = {c["claim"]: c for c in fig6_claims(rs)}
     assert claims["C1"]["verdict"] == "holds" and claims["C1"]["measured"].startswith("2/2")
-    assert claims["C4"]["verdict"] == "partly"  # 30 < 40 with 2 goals, 30 > 5 with 4
+    assert claims["C4"]["verdict"] == "partly (1/2)"  # 30 < 40 with 2 goals, 30 > 5 with 4
+    assert (claims["C4"]["wins"], claims["C4"]["cells"]) == (1, 2)
     assert claims["C5"]["verdict"] == "holds"
     assert claims["C3"]["verdict"] == "holds"  # A3C 5/40, InvDM 60/60
     assert claims["C2"]["verdict"] == "not measured"  # no Kitchen
@@ -149,7 +150,7 @@ def test_c2_needs_a_gain_larger_by_more_than_the_margin():
                                  ("Kitchen", 4, 2, 4), ("Bathroom", 4, 3, 3)):
         rs += [_result(scene, k, "a3c", 0, [a3c] * 10), _result(scene, k, "invdm", 0, [invdm] * 10)]
     c2 = {c["claim"]: c for c in fig6_claims(rs)}["C2"]
-    assert c2["verdict"] == "partly"
+    assert c2["verdict"] == "partly (1/2)"
     assert "2g: Kitchen +0.30 vs Bathroom +0.10;" in c2["measured"]
     assert "4g: Kitchen +0.01 vs Bathroom +0.00 (tie)" in c2["measured"]
 
@@ -165,3 +166,30 @@ def test_a_rerun_is_judged_against_the_stored_runs_spread():
     assert rows[0]["stored_std"] == pytest.approx(10.0)  # ddof=1: sqrt(((-10)^2 + 0 + 10^2) / 2)
     assert not any(r["within"] for r in rerun_within_spread(stored, far))
     assert rerun_within_spread(stored, [_result("Kitchen", 2, "a3c", 0, [1] * 10)]) == []  # no common cell
+
+
+def test_c5_counts_a_cell_only_where_both_single_methods_are_beaten():
+    # 2 goals: beats InvDM (100 vs 60) but ties MgCl (100 vs 95); 4 goals: beats MgCl, loses to InvDM
+    rs = []
+    for k, levels in ((2, dict(invdm=60, mgcl=95)), (4, dict(invdm=90, mgcl=40))):
+        rs += [_result("Bathroom", k, "invdm+mgcl", 0, [100 if k == 2 else 70] * 10)]
+        rs += [_result("Bathroom", k, m, 0, [v] * 10) for m, v in levels.items()]
+    c5 = {c["claim"]: c for c in fig6_claims(rs)}["C5"]
+    assert c5["verdict"] == "fails" and (c5["wins"], c5["cells"]) == (0, 2)
+    assert "Bathroom 2g: 100 vs InvDM 60, MgCl 95 (tie)" in c5["measured"]
+    assert "Bathroom 4g: 70 vs InvDM 90 (worse), MgCl 40" in c5["measured"]
+
+
+def test_c3_needs_invdm_to_hold_within_the_margin_and_a3c_to_learn_with_2_goals():
+    def cell(scene, a3c2, a3c4, invdm2, invdm4):
+        return [_result(scene, 2, "a3c", 0, [a3c2] * 10), _result(scene, 4, "a3c", 0, [a3c4] * 10),
+                _result(scene, 2, "invdm", 0, [invdm2] * 10), _result(scene, 4, "invdm", 0, [invdm4] * 10)]
+
+    # oracle 200, margin 10: the Bathroom's InvDM drops 40 (less than A3C's 80, but more than the margin);
+    # the Kitchen's A3C never leaves the random level with 2 goals
+    rs = cell("Bathroom", 100, 20, 120, 80) + cell("Kitchen", 5, 3, 60, 58) + cell("Bedroom", 100, 20, 100, 95)
+    c3 = {c["claim"]: c for c in fig6_claims(rs)}["C3"]
+    assert c3["verdict"] == "partly (1/2)" and (c3["wins"], c3["cells"]) == (1, 2)
+    assert "Bathroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.20 (InvDM drops)" in c3["measured"]
+    assert "Kitchen: A3C did not learn with 2 goals (5); inconclusive" in c3["measured"]
+    assert "Bedroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.03" in c3["measured"]
