@@ -292,3 +292,29 @@ def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
                  "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n),
                  "wins": w, "cells": n})
     return sorted(rows, key=lambda r: r["claim"])
+
+
+def pilot_scores(results: Sequence[dict], field: str = "invdm_coef") -> list[dict]:
+    """A pilot over one configuration field: one row per value of ``config[field]``, sorted by it.
+
+    Each row: ``value``, ``seeds``, the whole-run and last-tenth scores (:func:`run_scores`'s
+    ``mean`` and ``final``) as mean and sample std over seeds, ``oracle``, ``best`` (the
+    highest whole-run mean) and ``tie`` (within :data:`MARGIN` of the oracle of the best,
+    but not the best).
+    """
+    groups: dict = {}
+    for r in results:
+        groups.setdefault(r["config"][field], []).append(r)
+    rows = []
+    for value in sorted(groups):
+        scores = [run_scores(r) for r in groups[value]]
+        rows.append({"value": value, "seeds": sorted(r["config"]["seed"] for r in groups[value]),
+                     **{m: (float(np.mean([s[m] for s in scores])), _std([s[m] for s in scores]))
+                        for m in ("mean", "final")},
+                     "oracle": float(np.mean([s["oracle"] for s in scores]))})
+    if rows:
+        top = max(rows, key=lambda row: row["mean"][0])
+        for row in rows:
+            row["best"] = row is top
+            row["tie"] = row is not top and top["mean"][0] - row["mean"][0] <= MARGIN * top["oracle"]
+    return rows

@@ -193,3 +193,20 @@ def test_c3_needs_invdm_to_hold_within_the_margin_and_a3c_to_learn_with_2_goals(
     assert "Bathroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.20 (InvDM drops)" in c3["measured"]
     assert "Kitchen: A3C did not learn with 2 goals (5); inconclusive" in c3["measured"]
     assert "Bedroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.03" in c3["measured"]
+
+
+def test_a_pilot_picks_the_best_whole_run_mean_and_names_the_ties():
+    from mgvn.experiments import pilot_scores
+
+    rs = []
+    for w, levels in ((0.1, (20, 30)), (1.0, (80, 100)), (10.0, (85, 86))):
+        for seed, level in zip((10, 11), levels):
+            r = _result("Bathroom", 4, "invdm+mgcl", seed, [level] * 10)
+            r["config"].update(invdm_coef=w, seed=seed)
+            rs.append(r)
+    rows = pilot_scores(rs)
+    assert [r["value"] for r in rows] == [0.1, 1.0, 10.0] and rows[0]["seeds"] == [10, 11]
+    assert rows[1]["mean"] == (90.0, pytest.approx(14.142, rel=1e-3))  # std over seeds, ddof=1
+    # 1.0 is best (90); 10.0 (85.5) is within the margin, 5% of the oracle 200; 0.1 (25) is not
+    assert [r["best"] for r in rows] == [False, True, False]
+    assert [r["tie"] for r in rows] == [False, False, True]
