@@ -40,18 +40,52 @@ def check_n_step_returns(fn) -> str:
     return "n-step returns: all 22 cases agree with mgvn.a3c.n_step_returns"
 
 
+_LOSS_NAMES = ("policy_loss", "value_loss", "entropy")
+
+
+def _losses_and_grads(fn, logits, values, actions, returns):
+    """``fn``'s three losses and, for each, its gradient w.r.t. ``(logits (N, 3), values (N,))``.
+
+    A loss that carries no gradient (a float, a detached tensor) gets ``None``.
+    """
+    lg, v = logits.clone().requires_grad_(True), values.clone().requires_grad_(True)
+    out = tuple(fn(lg, v, actions.clone(), returns.clone()))
+    assert len(out) == 3, f"expected (policy_loss, value_loss, entropy), got {len(out)} values"
+    res = []
+    for x in out:
+        x = x if isinstance(x, torch.Tensor) else torch.tensor(float(x))
+        assert x.numel() == 1, f"each loss must be a scalar, got shape {tuple(x.shape)}"
+        grads = None
+        if x.requires_grad:
+            grads = [torch.zeros_like(t) if g is None else g
+                     for g, t in zip(torch.autograd.grad(x, (lg, v), retain_graph=True, allow_unused=True), (lg, v))]
+        res.append((float(x.detach()), grads))
+    return res
+
+
 def check_a3c_losses(fn) -> str:
-    """``fn(logits (N, 3), values (N,), actions (N,), returns (N,)) -> (policy_loss, value_loss, entropy)``."""
+    """``fn(logits (N, 3), values (N,), actions (N,), returns (N,)) -> (policy_loss, value_loss, entropy)``.
+
+    Compares the three values and their gradients (``torch.autograd.grad``) w.r.t.
+    the logits and the values with :func:`mgvn.a3c.a3c_losses`: the policy loss
+    must not move the value (a detached advantage), the value loss must.
+    """
     rng = np.random.default_rng(1)
     for k in range(20):
         n = int(rng.integers(1, 10))
         args = (torch.tensor(rng.normal(size=(n, 3))), torch.tensor(rng.normal(size=n)),
                 torch.tensor(rng.integers(0, 3, n)), torch.tensor(rng.normal(size=n)))
-        want = [float(x) for x in a3c_losses(*args)]
-        got = [float(x) for x in fn(*[a.clone() for a in args])]
-        for name, w, g in zip(("policy_loss", "value_loss", "entropy"), want, got):
+        want = _losses_and_grads(a3c_losses, *args)
+        got = _losses_and_grads(fn, *args)
+        for name, (w, wg), (g, gg) in zip(_LOSS_NAMES, want, got):
             assert abs(w - g) < 1e-5 * max(1.0, abs(w)), f"case {k}: {name} = {g:.6f}, expected {w:.6f}"
-    return "A3C losses: all 20 cases agree with mgvn.a3c.a3c_losses"
+            assert gg is not None, (f"case {k}: {name} carries no gradient; return a tensor computed from "
+                                    "logits and values, not a float or a detached tensor")
+            for wrt, a, b in zip(("logits", "values"), gg, wg):
+                assert a.shape == b.shape and torch.allclose(a, b, atol=1e-6), (
+                    f"case {k}: d {name} / d {wrt} = {np.round(a.detach().numpy(), 4).tolist()}, "
+                    f"expected {np.round(b.numpy(), 4).tolist()}")
+    return "A3C losses: all 20 cases agree with mgvn.a3c.a3c_losses, values and gradients"
 
 
 def _relabel_cases(rng):
@@ -59,6 +93,10 @@ def _relabel_cases(rng):
     yield [9, 2, 9, 4, 5], [1] * 5, [False] * 5, [1, 9]
     yield [2, 3, 4, 5, 9], [1] * 5, [False] * 5, [1, 9]
     yield [2, 1, 6, 9, 3], [1, 1, 4, 4, 4], [False, True, False, False, False], [1, 4, 9]
+    # an episode cut by the step cap (done without reaching goal 1): 9 is reached in the next episode
+    yield [5, 3, 9], [1, 1, 7], [False, True, False], [1, 7, 9]
+    yield [5, 3, 9], [1, 1, 7], [False, True, False], [1, 3, 7, 9]
+    yield [9, 4, 9, 9], [4, 4, 4, 4], [False, True, True, False], [4, 9]
     for _ in range(40):
         T = int(rng.integers(1, 12))
         goal_set = sorted(rng.choice(8, size=int(rng.integers(2, 5)), replace=False).tolist())
@@ -66,7 +104,7 @@ def _relabel_cases(rng):
         nxt = rng.integers(0, 8, T).tolist()
         for t in range(T):
             goals.append(g)
-            dones.append(nxt[t] == g)
+            dones.append(nxt[t] == g or bool(rng.random() < 0.15))  # reached, or cut by the step cap
             if dones[-1]:
                 g = int(rng.choice(goal_set))
         yield nxt, goals, dones, goal_set
@@ -76,9 +114,11 @@ def check_relabel(fn) -> str:
     """``fn(next_states, goals, dones, goal_set, gamma) -> list of (goal, steps, rewards, returns)``.
 
     Compared with :func:`mgvn.mgcl.relabel_for_goals` in order; each item may be
-    a tuple or an object with those attributes.
+    a tuple or an object with those attributes. Some episodes end without reaching
+    their goal (the step cap), so ``dones`` is not implied by the states.
     """
     rng = np.random.default_rng(2)
+    cases = list(_relabel_cases(rng))
 
     def norm(x):
         if isinstance(x, tuple):
@@ -87,7 +127,7 @@ def check_relabel(fn) -> str:
             g, s, r, R = x.goal, x.steps, x.rewards, x.returns
         return int(g), np.asarray(s).tolist(), np.asarray(r, float), np.asarray(R, float)
 
-    for k, (nxt, goals, dones, gs) in enumerate(_relabel_cases(rng)):
+    for k, (nxt, goals, dones, gs) in enumerate(cases):
         want = [norm(x) for x in relabel_for_goals(nxt, goals, dones, gs, 0.9)]
         got = [norm(x) for x in fn(list(nxt), list(goals), list(dones), list(gs), 0.9)]
         where = f"case {k}: next_states={list(nxt)}, goals={list(goals)}, dones={list(dones)}, goal_set={gs}"
@@ -96,20 +136,27 @@ def check_relabel(fn) -> str:
         for a, b in zip(got, want):
             assert a[0] == b[0] and a[1] == b[1], f"{where}\ngot goal {a[0]} steps {a[1]}, expected goal {b[0]} steps {b[1]}"
             assert np.allclose(a[2], b[2]) and np.allclose(a[3], b[3], atol=1e-6), f"{where}\nrewards/returns differ for goal {b[0]}"
-    return "MgCl relabelling: all 44 cases agree with mgvn.mgcl.relabel_for_goals"
+    return f"MgCl relabelling: all {len(cases)} cases agree with mgvn.mgcl.relabel_for_goals"
 
 
 def check_spl(fn) -> str:
-    """``fn(successes, shortest, taken) -> float`` (Anderson et al. 2018)."""
+    """``fn(successes, shortest, taken) -> float`` (Anderson et al. 2018).
+
+    Some cases have ``taken < shortest`` (and ``0 / 0``), where ``max(p, l)`` keeps
+    each term in ``[0, 1]``.
+    """
     rng = np.random.default_rng(3)
-    cases = [([1, 0, 1], [4, 5, 6], [4, 9, 12]), ([0, 0], [3, 3], [3, 3]), ([1], [0], [0])]
+    cases = [([1, 0, 1], [4, 5, 6], [4, 9, 12]), ([0, 0], [3, 3], [3, 3]), ([1], [0], [0]),
+             ([1, 1], [6, 4], [3, 4]), ([1, 0, 1], [8, 2, 5], [2, 1, 10])]
     for _ in range(20):
         n = int(rng.integers(1, 10))
         l = rng.integers(1, 20, n)
-        cases.append((rng.random(n) < 0.6, l, l + rng.integers(0, 30, n)))
+        cases.append((rng.random(n) < 0.6, l, np.maximum(l + rng.integers(-4, 30, n), 0)))
     for k, (s, l, p) in enumerate(cases):
         want, got = spl(s, l, p), float(fn(np.asarray(s), np.asarray(l), np.asarray(p)))
-        assert abs(want - got) < 1e-9, f"case {k}: got {got:.6f}, expected {want:.6f}"
+        assert abs(want - got) < 1e-9, (f"case {k}: successes={np.asarray(s).astype(int).tolist()}, "
+                                        f"shortest={np.asarray(l).tolist()}, taken={np.asarray(p).tolist()}\n"
+                                        f"got {got:.6f}, expected {want:.6f}")
     return f"SPL: all {len(cases)} cases agree with mgvn.evaluation.spl"
 
 
@@ -162,9 +209,15 @@ def _reach_cases(rng):
     yield run([30] * 8, 100), 0.25                                  # already there in the first full window
     yield run([0] * 7 + [100], 100, frames=2000 * 7 + 80), 0.1     # a partly filled last window does not count
     yield run([5, 9, 20], 40), 0.5                                  # shorter than the window: not smoothed
+    yield run([0] * 4 + [60] * 6 + [0] * 8, 100), 0.25              # reached, then lost: still reached
+    yield run([0] * 4 + [50] * 6 + [0] * 6 + [50] * 6, 100), 0.25   # reached twice: the first time counts
+    yield run([20] * 7, 40), 0.5                                    # exactly at the target counts
     for _ in range(20):
         n = int(rng.integers(1, 40))
         yield run(np.cumsum(rng.integers(0, 6, n)), int(rng.integers(20, 200))), float(rng.uniform(0.05, 0.9))
+    for _ in range(10):  # noisy curves that rise and fall
+        n = int(rng.integers(8, 40))
+        yield run(rng.integers(0, 60, n), 100), float(rng.uniform(0.1, 0.4))
 
 
 def check_frames_to_reach(fn) -> str:

@@ -79,3 +79,166 @@ def test_frames_to_reach_that_counts_a_partly_filled_window_is_rejected():
 
     with pytest.raises(AssertionError, match="case 3"):
         exercises.check_frames_to_reach(whole_curve)
+
+
+# ---------------------------------------------------------------- more wrong answers, each must be rejected
+
+def _returns_loop(r, d, v, g, mask_after=False):
+    out, R = np.zeros_like(r, dtype=float), np.asarray(v, dtype=float)
+    for t in reversed(range(len(r))):
+        if mask_after:
+            R = r[t] + g * R
+            out[t] = R
+            R = R * (1.0 - d[t])  # off by one: cuts the return *before* step t instead of after it
+        else:
+            R = r[t] + g * R * (1.0 - d[t])
+            out[t] = R
+    return out
+
+
+def test_the_loop_reference_for_returns_is_accepted():
+    assert "agree" in exercises.check_n_step_returns(_returns_loop)
+
+
+def test_returns_masked_one_step_late_are_rejected():
+    with pytest.raises(AssertionError, match="case 0"):
+        exercises.check_n_step_returns(lambda r, d, v, g: _returns_loop(r, d, v, g, mask_after=True))
+
+
+def test_returns_without_the_bootstrap_are_rejected():
+    with pytest.raises(AssertionError):
+        exercises.check_n_step_returns(lambda r, d, v, g: _returns_loop(r, d, np.zeros_like(v), g))
+
+
+def test_a_policy_loss_that_moves_the_value_is_rejected():
+    # same values as the reference, but the advantage is not detached: d policy_loss / d values != 0
+    def undetached(logits, values, actions, returns):
+        logp = torch.log_softmax(logits, -1)
+        adv = returns - values
+        return (-(logp.gather(-1, actions[:, None]).squeeze(-1) * adv).sum(), adv.pow(2).sum(),
+                -(logp.exp() * logp).sum())
+
+    with pytest.raises(AssertionError, match="d policy_loss / d values"):
+        exercises.check_a3c_losses(undetached)
+
+
+def test_a_value_loss_on_detached_values_is_rejected():
+    def detached_value(logits, values, actions, returns):
+        pl, _, ent = a3c_losses(logits, values, actions, returns)
+        return pl, (returns - values.detach()).pow(2).sum(), ent
+
+    with pytest.raises(AssertionError, match="value_loss carries no gradient"):
+        exercises.check_a3c_losses(detached_value)
+
+
+def test_losses_returned_as_floats_are_rejected():
+    with pytest.raises(AssertionError, match="no gradient"):
+        exercises.check_a3c_losses(lambda *a: tuple(x.item() for x in a3c_losses(*a)))
+
+
+def test_an_entropy_of_the_wrong_distribution_is_rejected():
+    def entropy_of_logits(logits, values, actions, returns):
+        pl, vl, _ = a3c_losses(logits, values, actions, returns)
+        return pl, vl, -(torch.softmax(logits, -1) * logits).sum()  # logits in place of log-probabilities
+
+    with pytest.raises(AssertionError, match="entropy"):
+        exercises.check_a3c_losses(entropy_of_logits)
+
+
+def _relabel(nxt, goals, dones, goal_set, gamma, use_dones=True, forget_visits=False, own_goal=False):
+    out, start = [], 0
+    last = {int(g): -1 for g in goal_set}
+    for t, s in enumerate(nxt):
+        if s in last and (own_goal or s != goals[t]):
+            steps = np.arange(start if forget_visits else max(start, last[s] + 1), t + 1)
+            out.append((s, steps, np.eye(len(steps))[-1], gamma ** (t - steps)))
+        if s in last:
+            last[s] = t
+        reset = dones[t] if use_dones else s == goals[t]
+        if reset:
+            start = t + 1
+            last = dict.fromkeys(last, t)
+    return out
+
+
+def test_the_loop_reference_for_relabelling_is_accepted():
+    assert "agree" in exercises.check_relabel(_relabel)
+
+
+def test_the_issue_case_of_a_truncated_episode():
+    # next=[5, 3, 9], goals=[1, 1, 7], dones=[F, T, F]: the episode of goal 1 was cut at step 1,
+    # so the extra rollout for 9 is step 2 alone
+    (extra,) = relabel_for_goals([5, 3, 9], [1, 1, 7], [False, True, False], [1, 7, 9])
+    assert extra.goal == 9 and extra.steps.tolist() == [2]
+    (_, wrong, _, _), = _relabel([5, 3, 9], [1, 1, 7], [False, True, False], [1, 7, 9], 0.9, use_dones=False)
+    assert wrong.tolist() == [0, 1, 2]
+
+
+def test_a_relabeller_that_ignores_dones_is_rejected():
+    # it resets only where the acting goal was reached, so a step-cap truncation goes unnoticed
+    with pytest.raises(AssertionError, match=r"dones=\[False, True, False\]"):
+        exercises.check_relabel(lambda *a: _relabel(*a, use_dones=False))
+
+
+def test_a_relabeller_that_reuses_earlier_visits_is_rejected():
+    with pytest.raises(AssertionError, match="case 1"):
+        exercises.check_relabel(lambda *a: _relabel(*a, forget_visits=True))
+
+
+def test_a_relabeller_that_counts_the_acting_goal_is_rejected():
+    with pytest.raises(AssertionError, match="extra rollouts"):
+        exercises.check_relabel(lambda *a: _relabel(*a, own_goal=True))
+
+
+def test_spl_without_max_of_taken_and_shortest_is_rejected():
+    def no_max(s, l, p):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return float(np.mean(np.where(s, l / p, 0.0)))
+
+    with pytest.raises(AssertionError, match="taken="):
+        exercises.check_spl(no_max)
+
+
+def test_spl_averaged_over_successes_only_is_rejected():
+    def over_successes(s, l, p):
+        s = np.asarray(s, bool)
+        return float(np.mean(l[s] / np.maximum(np.maximum(p[s], l[s]), 1))) if s.any() else 0.0
+
+    with pytest.raises(AssertionError, match="case 0"):
+        exercises.check_spl(over_successes)
+
+
+def _reach(result, fraction, rule="first"):
+    from mgvn.experiments import complete_curve, smooth_curve
+
+    raw = complete_curve(result)
+    c = smooth_curve(raw, 5)
+    frames = np.asarray(result["curve_frames"])[:len(raw)][len(raw) - len(c):]
+    target = fraction * result["final_eval"]["oracle"]["episodes_per_2000_frames"]
+    if rule == "stays":  # the first frame after which the curve stays at or above the target
+        below = np.flatnonzero(c < target)
+        k = 0 if not len(below) else below[-1] + 1
+        return int(frames[k]) if k < len(c) else None
+    if rule == "first-window":  # dated by the first window of the average, not the last
+        frames = np.asarray(result["curve_frames"])[:len(c)]
+    hit = np.flatnonzero(c > target if rule == "strict" else c >= target)
+    return int(frames[hit[0]]) if len(hit) else None
+
+
+def test_the_loop_reference_for_frames_to_reach_is_accepted():
+    assert "agree" in exercises.check_frames_to_reach(_reach)
+
+
+def test_frames_to_reach_that_waits_for_the_curve_to_stay_up_is_rejected():
+    with pytest.raises(AssertionError, match="case 5"):
+        exercises.check_frames_to_reach(lambda r, f: _reach(r, f, "stays"))
+
+
+def test_frames_to_reach_dated_by_the_first_window_is_rejected():
+    with pytest.raises(AssertionError, match="case 0"):
+        exercises.check_frames_to_reach(lambda r, f: _reach(r, f, "first-window"))
+
+
+def test_frames_to_reach_with_a_strict_comparison_is_rejected():
+    with pytest.raises(AssertionError, match="got None"):
+        exercises.check_frames_to_reach(lambda r, f: _reach(r, f, "strict"))
