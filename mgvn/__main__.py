@@ -1,4 +1,4 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene,classroom} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="show the traceback of an error instead of one line")
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene,classroom}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -192,7 +192,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     s.add_argument("category", choices=list(CATEGORIES))
     s.add_argument("--seed", type=non_negative_int, default=0)
+    _add_classroom_parser(sub, debug)
     return ap
+
+
+def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
+    from .budget import BUDGETS
+
+    c = sub.add_parser("classroom", parents=[debug], help="student notebooks of the chapters; grading of submissions")
+    csub = c.add_subparsers(dest="classroom_cmd", required=True, metavar="{release,grade}")
+    r = csub.add_parser("release", parents=[debug],
+                        help="write the chapters as student notebooks (.ipynb), each solution a stub")
+    r.add_argument("out", metavar="OUT", help="folder for the notebooks")
+    r.add_argument("--chapters", nargs="+", default=None, metavar="CHAPTER",
+                   help="chapter files, .md or .ipynb (default: every chapter in book/chapters)")
+    r.add_argument("--instructor", action="store_true",
+                   help="the instructor's edition: solutions kept, nbgrader's metadata added")
+    g = csub.add_parser("grade", parents=[debug],
+                        help="execute submitted notebooks and report each exercise's check per student")
+    g.add_argument("submissions", metavar="SUBMISSIONS",
+                   help="a folder with one subfolder of notebooks per student (or notebooks named by student)")
+    g.add_argument("--csv", default=None, help="the verdicts, one row per check (default: SUBMISSIONS/grades.csv)")
+    g.add_argument("--markdown", default=None, help="the table, one row per student (default: SUBMISSIONS/grades.md)")
+    g.add_argument("--timeout", type=positive_int, default=600, help="seconds a cell may run")
+    g.add_argument("--budget", default="smoke", choices=list(BUDGETS), help="MGVN_BUDGET of the notebooks' kernels")
 
 
 # ------------------------------------------------------------------ checks before work
@@ -349,6 +372,22 @@ def _run(a) -> int:
         _write_json_atomic(path, {"name": name, "config": dataclasses.asdict(cfg), "every_frames": a.every,
                                   "trace": rows, "wall_time_s": time.time() - t0, "provenance": provenance()})
         print(f"trace of {len(rows)} rows in {path}")
+    elif a.cmd == "classroom":
+        from . import classroom
+
+        if a.classroom_cmd == "release":
+            _check_out_dir("OUT", a.out)
+            paths = classroom.release(a.out, a.chapters, instructor=a.instructor)
+            print(f"wrote {len(paths)} {'instructor' if a.instructor else 'student'} notebooks to {a.out}")
+        else:
+            verdicts = classroom.grade(a.submissions, timeout=a.timeout, budget=a.budget)
+            csv_path = Path(a.csv or Path(a.submissions) / "grades.csv")
+            md_path = Path(a.markdown or Path(a.submissions) / "grades.md")
+            classroom.write_csv(verdicts, csv_path)
+            table = classroom.markdown_table(verdicts)
+            md_path.write_text(table)
+            print(table, end="")
+            print(f"wrote {csv_path} and {md_path}")
     elif a.cmd == "scene":
         from .scenes.graph import load_scene
 
