@@ -237,7 +237,7 @@ def test_classroom_errors_are_one_line(tmp_path, capsys):
 # ---------------------------------------------------------------- the book's own chapters
 
 CHAPTERS = sorted(classroom.chapters_dir().glob("*.md"))
-_CALL = re.compile(r"^print\((?:exercises\.)?(check_\w+)\((\w+)\)\)$")
+_CALL = re.compile(r"^print\((?:exercises\.)?(check_\w+)\((\w+)\)\)$", re.M)
 
 
 @pytest.mark.parametrize("path", CHAPTERS, ids=lambda p: p.stem)
@@ -262,14 +262,38 @@ def test_no_placeholder_passes_its_checker(path):
     student = classroom.student_notebook(classroom.read_chapter(path))
     called = 0
     for cell in student.cells:
-        m = _CALL.match(cell.source.strip()) if classroom.is_check(cell) else None
+        m = _CALL.search(cell.source) if classroom.is_check(cell) else None
         if not m:
             continue
         checker, fn = m.groups()
         stub = next(c for c in student.cells if classroom.is_solution(c) and f"def {fn}(" in c.source)
         namespace: dict = {}
-        exec(stub.source, namespace)
+        try:
+            exec(stub.source, namespace)
+        except NotImplementedError:  # a stubbed answer at the cell's top level, after the def
+            pass
         with pytest.raises((NotImplementedError, AssertionError)):
             getattr(exercises, checker)(namespace[fn])
+        called += 1
+    assert called >= 1
+
+
+@pytest.mark.parametrize("path", [p for p in CHAPTERS if "check_" in p.read_text()], ids=lambda p: p.stem)
+def test_every_function_solution_passes_its_checker(path):
+    """The instructor's answer to each ``print(check_x(fn))`` passes (the book build runs them all in place)."""
+    import numpy as np
+    import torch
+
+    nb = classroom.read_chapter(path)
+    called = 0
+    for cell in nb.cells:
+        m = _CALL.search(cell.source) if classroom.is_check(cell) else None
+        if not m:
+            continue
+        checker, fn = m.groups()
+        answer = next(c for c in nb.cells if classroom.is_solution(c) and f"def {fn}(" in c.source)
+        namespace: dict = {"np": np, "torch": torch}
+        exec(answer.source, namespace)
+        assert "agree" in getattr(exercises, checker)(namespace[fn])
         called += 1
     assert called >= 1
