@@ -21,7 +21,7 @@ from .scenes.spec import CATEGORIES
 __all__ = ["NavigationEnv", "BatchedNavigation", "ENV_IDS", "MAX_EPISODE_STEPS", "MOVE_FORWARD",
            "ROTATE_LEFT", "ROTATE_RIGHT", "ACTION_NAMES", "resolve_goals"]
 
-# SPEC §1: training episodes run until the goal is reached. A random walk reaches a
+# Sec. V: training episodes "will not terminate until the agent reaches the goal". A random walk reaches a
 # goal of the largest room in about a thousand steps on average; this cap only
 # keeps a stuck policy from running forever.
 MAX_EPISODE_STEPS = 5000
@@ -64,7 +64,7 @@ class NavigationEnv(gym.Env):
     ## Description
     The agent stands on a 0.5 m grid in a room and sees an 84x84 first-person
     view; it is shown the view from its goal pose and must stand there
-    (Rao et al. 2021, Sec. III-A; SPEC §1).
+    (Rao et al. 2021, Sec. III-A and V).
 
     ## Action Space
     ``Discrete(3)``: 0 MoveForward (0.5 m; a blocked move leaves the pose as it

@@ -180,7 +180,7 @@ def evaluate_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_
     """Episodes from seeded random starts to each goal, capped at ``max_steps`` actions.
 
     All episodes run side by side; an episode counts as a success when it stands
-    on its goal within the cap (SPEC §8: the cap is ours; the paper states none).
+    on its goal within the cap (the cap is ours; Sec. V-D of the paper states none).
     """
     rng = np.random.default_rng(seed)
     goals = np.repeat(np.asarray(goals, dtype=np.int64), episodes_per_goal)

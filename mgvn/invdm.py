@@ -1,4 +1,4 @@
-"""Inverse dynamics model, InvDM (Sec. III-C, Eq. 5; SPEC §4).
+"""Inverse dynamics model, InvDM (Sec. III-C, Eq. 5).
 
 An auxiliary task shared by all goals: from the views before and after a step,
 predict the action taken. ``L_a = -sum_i a_i log(a_hat_i)`` (Eq. 5), a

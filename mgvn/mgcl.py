@@ -1,4 +1,4 @@
-"""Multigoal co-learning, MgCl (Sec. III-D, Algorithm 1; SPEC §5).
+"""Multigoal co-learning, MgCl (Sec. III-D, Algorithm 1).
 
 While acting for goal ``g``, the rollout may pass through the state of another
 goal ``g'``. The MDPs of ``g`` and ``g'`` differ only in the reward, so the same

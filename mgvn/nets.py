@@ -1,4 +1,4 @@
-"""The multigoal actor-critic network of Fig. 2 (SPEC §3).
+"""The multigoal actor-critic network of Fig. 2 (Sec. III-B).
 
 ======================  =====================================================  ==================
 name                    layer                                                  output
@@ -103,7 +103,7 @@ class MultigoalNet(nn.Module):
         return self.policy(z), self.value(z).squeeze(-1)
 
     def invdm_logits(self, f_prev: torch.Tensor, f_next: torch.Tensor) -> torch.Tensor:
-        """InvDM (Eq. 5, SPEC §4): logits of the action that turned view ``x_{t-1}`` into ``x_t``.
+        """InvDM (Sec. III-C, Eq. 5): logits of the action that turned view ``x_{t-1}`` into ``x_t``.
 
         The pair takes the places of (state, goal) in the shared ``h_a`` layer.
         """

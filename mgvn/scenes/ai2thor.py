@@ -1,4 +1,4 @@
-"""Import the AI2-THOR scene dumps of Zhu et al. (2017) into a :class:`SceneGraph` (SPEC §10).
+"""Import the AI2-THOR scene dumps of Zhu et al. (2017) into a :class:`SceneGraph`.
 
 A dump is an HDF5 file with one row per state:
 

@@ -37,7 +37,7 @@ ACTION_NAMES = ("MoveForward", "RotateLeft", "RotateRight")
 UNREACHABLE = -1
 
 # A goal view must show furniture or decor on at least this fraction of its pixels,
-# from at least this many distinct objects (SPEC §1: "no blank walls").
+# from at least this many distinct objects (Sec. III-D: a white wall "has few discriminative features").
 MIN_GOAL_CONTENT = 0.12
 MIN_GOAL_OBJECTS = 2
 
@@ -128,7 +128,7 @@ class SceneGraph:
 def build_transitions(cells: np.ndarray, headings: np.ndarray) -> np.ndarray:
     """``(N, 3) int32`` next state for MoveForward, RotateLeft, RotateRight.
 
-    A move into a blocked or outside cell leaves the pose unchanged (SPEC §1).
+    A move into a blocked or outside cell leaves the pose unchanged (Sec. V: a grid world).
     """
     index = {(int(i), int(j)): c for c, (i, j) in enumerate(cells[::4])}
     N = len(cells)

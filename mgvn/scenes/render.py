@@ -1,4 +1,4 @@
-"""A numpy ray caster: the first-person RGB view of a pose (SPEC §1).
+"""A numpy ray caster: the first-person RGB view of a pose (Sec. V: 84×84 views).
 
 Every pixel's ray is intersected with every box of the scene (slab test), the
 floor and the ceiling; the nearest hit is shaded with its box's texture,

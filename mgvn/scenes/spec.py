@@ -1,6 +1,6 @@
 """Procedural indoor rooms: the description that the renderer and meshcat both draw.
 
-A room is a rectangle of ``width x depth`` grid cells of 0.5 m (SPEC §1), walled
+A room is a rectangle of ``width x depth`` grid cells of 0.5 m (Sec. V: the move's step length), walled
 on all four sides, holding furniture that blocks the cells it stands on, and
 decor (doors, windows, pictures) hung on the walls. Everything visible is an
 axis-aligned box, so the same list of boxes feeds the numpy ray caster
@@ -26,7 +26,7 @@ EYE_HEIGHT = 1.25
 HEADING_VECTORS = np.array([(0, 1), (1, 0), (0, -1), (-1, 0)], dtype=np.int64)  # (di, dj)
 
 CATEGORIES = ("Bathroom", "Bedroom", "LivingRoom", "Kitchen")
-# States in the AI2-THOR scenes the paper used (SPEC §10); a generated room has
+# States in the AI2-THOR scenes as Zhu et al. (2017) dumped them (the paper's Sec. V); a generated room has
 # free cells x 4 headings within a few per cent of these.
 TARGET_STATES = {"Bathroom": 180, "Bedroom": 408, "LivingRoom": 468, "Kitchen": 676}
 
@@ -397,7 +397,7 @@ def generate_scene(category: str, seed: int) -> SceneSpec:
     """A room of ``category`` drawn from ``seed``; the same arguments give the same room.
 
     The number of states (free cells x 4 headings) lands within a few per cent of
-    the AI2-THOR scene of that category (SPEC §10).
+    the AI2-THOR scene of that category (Zhu et al. 2017's dumps).
     """
     if category not in CATALOGUE:
         raise ValueError(f"unknown scene category {category!r}; choose one of {', '.join(CATEGORIES)}")
