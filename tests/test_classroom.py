@@ -297,3 +297,41 @@ def test_every_function_solution_passes_its_checker(path):
         assert "agree" in getattr(exercises, checker)(namespace[fn])
         called += 1
     assert called >= 1
+
+
+BOOK_CONFIG = """title: tiny
+execute:
+  execute_notebooks: force
+  allow_errors: false
+parse:
+  myst_enable_extensions: [dollarmath, amsmath, colon_fence]
+sphinx:
+  extra_extensions: [sphinx_exercise]
+  config:
+    nb_execution_raise_on_error: true
+"""
+
+
+def test_a_book_build_runs_the_solutions_inside_collapsed_dropdowns(tmp_path):
+    """The conventions build with warnings as errors; solutions sit in dropdowns, and the checks' output shows."""
+    import shutil
+    import subprocess
+    import sys
+
+    exe = Path(sys.executable).with_name("jupyter-book")
+    if not exe.exists():
+        pytest.skip("no jupyter-book in this environment")
+    book = tmp_path / "book"
+    book.mkdir()
+    (book / "tiny.md").write_text(TINY)
+    (book / "_config.yml").write_text(BOOK_CONFIG)
+    (book / "_toc.yml").write_text("format: jb-book\nroot: tiny\n")
+    proc = subprocess.run([str(exe), "build", str(book), "-W", "--keep-going"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    page = (book / "_build" / "html" / "tiny.html").read_text()
+    assert page.count('class="solution dropdown') == 3
+    first_solution = page.index('class="solution dropdown')
+    assert first_solution < page.index("BEGIN SOLUTION") < page.index("SPL: all")  # the answer runs, in its dropdown
+    assert "n-step returns: all" in page and "Traceback" not in page
+    shutil.rmtree(book / "_build")
