@@ -194,7 +194,7 @@ def release(out: str | os.PathLike, chapters: Iterable[str | os.PathLike] | None
 
     paths = sorted(chapters_dir().glob("*.md")) if chapters is None else [Path(p) for p in chapters]
     if not paths:
-        raise ValueError("no chapters to release")
+        raise ValueError(f"no chapters to release (none in {chapters_dir()}); give them with --chapters")
     for p in paths:
         if not p.is_file():
             raise ValueError(f"{p}: no such chapter")
