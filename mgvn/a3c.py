@@ -610,11 +610,24 @@ class TrainResult:
 
 
 class _Progress:
-    """Frames, frames/s and the latest episodes per 2000 frames, in notebooks and terminals."""
+    """Frames, frames/s and the latest episodes per 2000 frames, in notebooks and terminals.
+
+    ``tqdm.auto`` draws a widget in Jupyter and a text bar in a terminal. A bar that
+    was asked for is still left out when ``$MGVN_PROGRESS`` is ``0``, ``off``,
+    ``false`` or ``no``: the book's Sphinx extension (``book/_ext/mgvn_book.py``) sets
+    it, so that a book build's kernels keep their logs and pages free of bars.
+    """
+
+    QUIET = ("0", "off", "false", "no")
+
+    @classmethod
+    def wanted(cls, requested: bool, environ=os.environ) -> bool:
+        """Whether to draw a bar: ``requested``, unless ``$MGVN_PROGRESS`` turns bars off."""
+        return bool(requested) and environ.get("MGVN_PROGRESS", "").strip().lower() not in cls.QUIET
 
     def __init__(self, total: int, start: int, enabled: bool, desc: str):
         self.bar = None
-        if enabled:
+        if self.wanted(enabled):
             from tqdm.auto import tqdm
 
             self.bar = tqdm(total=total, initial=start, unit="frame", unit_scale=True, desc=desc, smoothing=0.1)
@@ -677,6 +690,10 @@ _BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False, "invdm_updat
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
           scene: SceneGraph | None = None, callback=None) -> TrainResult:
     """Train ``cfg.method`` on ``cfg.scene``; resume from ``checkpoint`` if it exists.
+
+    ``progress`` (on by default) draws a progress bar: a widget in Jupyter, text in
+    a terminal; ``MGVN_PROGRESS=0`` in the environment turns it off (the book build
+    does so).
 
     With ``cfg.num_workers == 1`` the learner runs in this process and the run
     is bit-reproducible for a fixed seed (also across a resume). With more,

@@ -12,8 +12,13 @@ does not exist), so this extension wires it in only when it is there:
   a CDN, so widgets and equations render in a book opened offline.
 
 Without ``_vendor`` the defaults (CDN) stay in force.
+
+It also sets ``MGVN_PROGRESS=0`` (unless already set) in the build's environment,
+which the kernels that execute the chapters inherit: training cells then draw no
+progress bars into the build's log and pages, while the same cells in JupyterLab do.
 """
 
+import os
 from pathlib import Path
 
 VENDOR = "_vendor"
@@ -35,5 +40,6 @@ def _use_vendor(app, config):
 
 
 def setup(app):
+    os.environ.setdefault("MGVN_PROGRESS", "0")  # before any chapter's kernel starts
     app.connect("config-inited", _use_vendor)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
