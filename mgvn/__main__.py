@@ -1,4 +1,4 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene,classroom} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="show the traceback of an error instead of one line")
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene,classroom}")
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene,classroom,budget}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -202,6 +202,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("category", choices=list(CATEGORIES))
     s.add_argument("--seed", type=non_negative_int, default=0)
     _add_classroom_parser(sub, debug)
+    from .budget import BUDGETS
+
+    b = sub.add_parser("budget", parents=[debug],
+                       help="show the chapters' budget, or save one for every later session (JupyterLab's kernels too)")
+    b.add_argument("name", nargs="?", choices=list(BUDGETS), help="the budget to save (omit to show the current one)")
+    b.add_argument("--unset", action="store_true", help="remove the saved budget (back to the default)")
     return ap
 
 
@@ -406,6 +412,15 @@ def _run(a) -> int:
             md_path.write_text(table)
             print(table, end="")
             print(f"wrote {csv_path} and {md_path}")
+    elif a.cmd == "budget":
+        from . import budget
+
+        if a.unset and a.name:
+            raise UsageError("give a budget or --unset, not both")
+        if a.unset or a.name:
+            print(f"{'removed' if a.unset else 'saved'} {budget.save(None if a.unset else a.name)}")
+        where = budget.source()
+        print(f"{budget.current().describe()} (from {'$MGVN_BUDGET' if where == 'MGVN_BUDGET' else where})")
     elif a.cmd == "scene":
         from .scenes.graph import load_scene
 

@@ -5,12 +5,17 @@ Every chapter reads its sizes from :func:`current` and prints them at its top:
 - ``smoke``: every chapter in under a minute (CI builds the book at this budget);
 - ``book``: the default; the whole book in well under an hour on a 2-core laptop;
 - ``full``: the sizes the stored results in ``results/`` were produced with.
+
+``$MGVN_BUDGET`` wins. Without it, the budget is the one saved in the file
+:func:`config_path` (``python -m mgvn budget NAME`` writes it), which a kernel
+started from JupyterLab reads too, whatever environment JupyterLab was started in.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import os
+from pathlib import Path
 
 BUDGETS = ("smoke", "book", "full")
 DEFAULT = "book"
@@ -49,6 +54,48 @@ def get(name: str) -> Budget:
     return _TABLE[name]
 
 
+def config_path() -> Path:
+    """The file holding a saved budget: ``$XDG_CONFIG_HOME/mgvn/budget`` (``~/.config/mgvn/budget``)."""
+    base = os.environ.get("XDG_CONFIG_HOME", "").strip() or Path.home() / ".config"
+    return Path(base) / "mgvn" / "budget"
+
+
+def _normal(name: str) -> str:
+    return name.strip().lower()
+
+
+def source() -> str:
+    """Where :func:`current` takes its budget from: ``"MGVN_BUDGET"``, the saved file's path, or ``"default"``."""
+    if _normal(os.environ.get("MGVN_BUDGET", "")):
+        return "MGVN_BUDGET"
+    path = config_path()
+    if path.is_file() and _normal(path.read_text()):
+        return str(path)
+    return "default"
+
+
 def current() -> Budget:
-    """The budget named by ``$MGVN_BUDGET`` (default ``book``)."""
-    return get(os.environ.get("MGVN_BUDGET", DEFAULT).strip().lower() or DEFAULT)
+    """The budget named by ``$MGVN_BUDGET``, else by the file :func:`config_path`, else ``book``."""
+    name = _normal(os.environ.get("MGVN_BUDGET", ""))
+    if name:
+        return get(name)
+    path = config_path()
+    name = _normal(path.read_text()) if path.is_file() else ""
+    if not name:
+        return get(DEFAULT)
+    try:
+        return get(name)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+
+
+def save(name: str | None) -> Path:
+    """Save ``name`` as the budget of every later session (``None``: remove the saved one); return the file."""
+    path = config_path()
+    if name is None:
+        path.unlink(missing_ok=True)
+        return path
+    get(_normal(name))  # refuse an unknown name before writing
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(_normal(name) + "\n")
+    return path
