@@ -377,3 +377,22 @@ def test_the_four_methods_have_four_colours():
 
     colours = {agent_color(m) for m in ("a3c", "invdm", "mgcl", "invdm+mgcl (3 seeds)")}
     assert len(colours) == 4 and agent_color("invdm (2 seeds)") == agent_color("invdm")
+
+
+def test_learning_curve_band_is_the_sample_std_over_seeds_and_styles_apply_per_label():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mgvn.viz import learning_curves
+
+    frames = np.array([2000, 4000])
+    seeds = np.array([[0.0, 10.0], [2.0, 20.0], [4.0, 30.0]])
+    fig = learning_curves({"a3c": (frames, seeds), "a3c stored": (frames, seeds + 1)},
+                          line_styles={"a3c stored": {"linestyle": ":", "color": "k"}})
+    ax = fig.axes[0]
+    band = ax.collections[0].get_paths()[0].vertices[:, 1]
+    want = seeds.std(0, ddof=1)  # 2 and 10, not numpy's default ddof=0
+    mean = seeds.mean(0)
+    assert np.isclose(band.max(), (mean + want).max()) and np.isclose(band.min(), (mean - want).min())
+    live, stored = ax.get_lines()[:2]
+    assert live.get_linestyle() == "-" and stored.get_linestyle() == ":" and stored.get_color() == "k"

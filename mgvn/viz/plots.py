@@ -77,12 +77,14 @@ def _frames_axis(ax) -> None:
 def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None,
                     ylabel: str = "episodes per 2000 frames", xlabel: str = "training frames",
                     title: str | None = None, references: Mapping[str, float] | None = None,
-                    legend: str | None = "best"):
-    """Mean ± std over seeds of each curve.
+                    legend: str | None = "best", line_styles: Mapping[str, Mapping] | None = None):
+    """Mean ± std over seeds of each curve (the sample std, ``ddof=1``).
 
     ``curves``: ``label -> (frames (T,), values (S, T))`` with ``S`` seeds (a
     ``(T,)`` ``values`` is one seed); ``references``: ``label -> y`` drawn as
-    dashed horizontal lines (e.g. the random walk and the oracle). ``legend``:
+    dashed horizontal lines (e.g. the random walk and the oracle).
+    ``line_styles``: ``label -> matplotlib line options`` for some curves (e.g.
+    ``{"color": ..., "linestyle": ":"}`` to set stored runs apart from live ones). ``legend``:
     a matplotlib ``loc``, or ``None`` for no legend (e.g. one shared legend for
     a grid of panels, built from ``ax.get_legend_handles_labels()``).
     """
@@ -98,10 +100,12 @@ def learning_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], ax=None
             values = np.atleast_2d(np.asarray(values, dtype=float))
             if values.shape[1] != len(frames):
                 raise ValueError(f"{label}: values have {values.shape[1]} points per seed, frames {len(frames)}")
-            mean, std = values.mean(0), values.std(0)
-            c = agent_color(label, k)
             seeds = values.shape[0]
-            ax.plot(frames, mean, color=c, label=f"{label} ({seeds} seed{'s' if seeds != 1 else ''})")
+            mean = values.mean(0)
+            std = values.std(0, ddof=1) if seeds > 1 else np.zeros_like(mean)
+            kw = {"color": agent_color(label, k), **(line_styles or {}).get(label, {})}
+            c = kw["color"]
+            ax.plot(frames, mean, label=f"{label} ({seeds} seed{'s' if seeds != 1 else ''})", **kw)
             if seeds > 1:
                 ax.fill_between(frames, mean - std, mean + std, color=c, alpha=0.2, linewidth=0)
         for k, (label, y) in enumerate((references or {}).items()):
