@@ -20,3 +20,4 @@ parts:
     chapters:
       - file: chapters/appendix_performance
       - file: chapters/appendix_scaling_out
+      - file: chapters/appendix_reading_the_paper

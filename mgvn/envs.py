@@ -23,7 +23,7 @@ __all__ = ["NavigationEnv", "BatchedNavigation", "ENV_IDS", "MAX_EPISODE_STEPS",
 
 # Sec. V: training episodes "will not terminate until the agent reaches the goal". A random walk reaches a
 # goal of the largest room in about a thousand steps on average; this cap only
-# keeps a stuck policy from running forever.
+# keeps a stuck policy from running forever (book: How we read the paper, read-episode-cap).
 MAX_EPISODE_STEPS = 5000
 ENV_IDS = {c: f"mgvn/{c}-v0" for c in CATEGORIES}
 

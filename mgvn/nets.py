@@ -75,7 +75,7 @@ class MultigoalNet(nn.Module):
         # uniform, a=sqrt(5)) the encoder's output shrank to ~0.003 and 60-100% of its units died
         # within 50k frames; a synchronous A3C learner on the Bathroom (2 goals, seed 0) had barely
         # left the random level at 300k frames. With this one it took off at 90-100k frames with
-        # seeds 0 and 1 (results/diagnostics, book chapter 3).
+        # seeds 0 and 1 (results/diagnostics, book chapter 3; book: How we read the paper, read-init).
         relu = [self.encoder.conv1, self.encoder.conv2, self.encoder.fc, self.fc_a, *self.action_predictor[::2]]
         for layer, gain in [*((m, 2 ** 0.5) for m in relu), (self.policy, 0.01), (self.value, 1.0)]:
             nn.init.orthogonal_(layer.weight, gain)

@@ -69,7 +69,8 @@ def load_ai2thor_dump(path, name: str | None = None, goal_candidates=None) -> Sc
     mean the same as on generated scenes.
     DEVIATION: the dump's own ``shortest_path_distance`` counts the dump's four
     actions (MoveBackward included); it is checked and kept, as ``int16`` with -1
-    for unreachable, in the returned graph's ``dump_distances`` attribute.
+    for unreachable, in the returned graph's ``dump_distances`` attribute
+    (book: How we read the paper, read-dump-distances).
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the
     file and the problem for anything malformed.
