@@ -37,8 +37,7 @@ ACTION_NAMES = ("MoveForward", "RotateLeft", "RotateRight")
 UNREACHABLE = -1
 
 # A goal view must show furniture or decor on at least this fraction of its pixels,
-# from at least this many distinct objects (Sec. III-D: a white wall "has few discriminative features";
-# book: How we read the paper, read-goal-candidates).
+# from at least this many distinct objects (Sec. III-D: a white wall "has few discriminative features").
 MIN_GOAL_CONTENT = 0.12
 MIN_GOAL_OBJECTS = 2
 
