@@ -27,7 +27,8 @@ def test_every_page_of_the_toc_is_built(html):
     assert (html / "intro.html").exists()
     for name in ("01_task_and_world", "02_a3c", "03_multigoal_network_invdm", "04_multigoal_colearning",
                  "05_ablations_fig6", "06_multiple_scenes_fig7", "07_scene_generalisation_fig8",
-                 "08_reproduction_summary", "appendix_performance", "appendix_scaling_out"):
+                 "08_reproduction_summary", "appendix_performance", "appendix_scaling_out",
+                 "appendix_reading_the_paper"):
         _page(html, name)
 
 
