@@ -421,6 +421,8 @@ def _run(a) -> int:
             print(f"{'removed' if a.unset else 'saved'} {budget.save(None if a.unset else a.name)}")
         where = budget.source()
         print(f"{budget.current().describe()} (from {'$MGVN_BUDGET' if where == 'MGVN_BUDGET' else where})")
+        if a.name and where == "MGVN_BUDGET":
+            _warn("$MGVN_BUDGET is set here and overrides the saved budget")
     elif a.cmd == "scene":
         from .scenes.graph import load_scene
 
