@@ -1,4 +1,4 @@
-"""Goal-conditioned A3C with InvDM and MgCl: one trainer, four methods (SPEC §2, §4, §5).
+"""Goal-conditioned A3C with InvDM and MgCl: one trainer, four methods (paper Sec. III-A, III-C, III-D).
 
 Reading order: config, returns and losses (Eq. 1-5), the shared optimizer, one
 actor-learner (rollout, then update), the two ways to run learners
@@ -100,11 +100,12 @@ class A3CConfig:
     """How the InvDM's gradient reaches the shared layers (:meth:`Learner.apply_gradients`):
     ``separate`` (each loss clipped and normalised by RMSProp on its own, steps summed) or
     ``joint`` (one loss ``L_A3C + invdm_coef * L_InvDM``, one clip, one set of statistics)."""
-    lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (SPEC §2)
+    lr: float = 7e-4  # not given in the paper; Zhu et al. sampled about 7e-4 (book: How we read the paper, read-learning-rate)
     rmsprop_alpha: float = 0.99  # paper Sec. V
-    # DEVIATION: the paper's "exploration rate 0.1" read as RMSProp's epsilon (SPEC §2) damps
+    # DEVIATION: the paper's "exploration rate 0.1" (Sec. V) read as RMSProp's epsilon damps
     # every step to about lr * g / 0.1 with PyTorch's RMSProp; with lr 7e-4 that learns nothing
     # in our budgets (book chapter 2 measures it). We use 1e-5 with gradient clipping 0.5.
+    # (book: How we read the paper, read-rmsprop-eps)
     rmsprop_eps: float = 1e-5
     eps_inside_sqrt: bool = False
     """TensorFlow's RMSProp adds epsilon inside the square root; PyTorch's outside."""
@@ -209,6 +210,7 @@ def clip_grad_norm_by_part(net: MultigoalNet, max_norm: float) -> float:
     # gradient was at that update, and the policy's entropy fell to 0.08 by 48k frames (Chapter
     # 3 plots the stored trace). Without InvDM the two differ only in the rare updates whose A3C
     # gradient exceeds the clip (its mean norm was 0.01-0.05 in the same measurement).
+    # (book: How we read the paper, read-clip-per-part)
     norms = [_clip_grad_norm(params, max_norm) for params in net.clip_groups().values()]
     return float(torch.linalg.vector_norm(torch.stack(norms)))
 
@@ -455,6 +457,7 @@ class Learner:
         # DEVIATION: with envs_per_worker > 1 the rollout is a fixed window of t_max steps that is
         # not cut at a terminal; the n-step return restarts at the episode boundary instead (same
         # targets as A3C's, batched over environments so 16 of them fit on 2 cores).
+        # (book: How we read the paper, read-fixed-windows)
         states, goal_slots, actions = (torch.empty(T, B, dtype=torch.long) for _ in range(3))
         rewards, dones, starts = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool), torch.empty(T, B, dtype=torch.bool)
         reached = np.empty((T, B), dtype=np.int64)
@@ -471,8 +474,9 @@ class Learner:
             reached[t] = self.transitions[env.state, a]
             episode_steps = env.steps + 1
             step = env.step(a)
-            # DEVIATION: an episode cut by the step cap (5000 actions, SPEC §1 Interpretation) is
-            # treated as terminal in the returns instead of bootstrapping from its last state.
+            # DEVIATION: an episode cut by the step cap (5000 actions, read-episode-cap) is treated
+            # as terminal in the returns instead of bootstrapping from its last state.
+            # (book: How we read the paper, read-cap-terminal)
             dones[t] = torch.from_numpy(step.terminated | step.truncated)
             rewards[t] = torch.from_numpy(step.reward)
             goals_reached += int(step.terminated.sum())
@@ -548,7 +552,7 @@ class Learner:
         # of the Bathroom with 4 goals (medians per 4k frames, results/diagnostics/gradients/): one
         # clip of their sum scaled A3C's part by 0.02-0.1, and with RMSProp statistics filled by the
         # InvDM, A3C's step there was 3-14% of the step it makes alone. Each loss is now clipped
-        # and normalised on its own (book chapter 3).
+        # and normalised on its own (book chapter 3; How we read the paper, read-separate-update).
         self._backward(a3c_loss, retain_graph=True)
         a3c_norm = self._clip_and_step(self.optimizer)
         self._backward(invdm_loss)

@@ -212,7 +212,7 @@ def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple
 
 
 def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
-    """Claims C1-C5 (SPEC §9) against the stored runs.
+    """Claims C1-C5 (paper Sec. V-A, V-B) against the stored runs.
 
     Each row: ``claim``, ``measured`` (the numbers compared, mean over seeds of
     ``metric``), ``verdict`` (``holds``, ``partly (w/n)``, ``fails`` or ``not measured``),
