@@ -93,9 +93,11 @@ class A3CConfig:
     gamma: float = 0.99  # paper Sec. V
     ent_coef: float = 0.01  # beta, paper Sec. V
     value_coef: float = 0.5  # not given in the paper; the A3C default
-    invdm_coef: float = 10.0
-    """Weight of the InvDM (Eq. 5); not given in the paper. With ``invdm_update="joint"`` it
-    weights the loss; with ``"separate"`` it scales the InvDM's RMSProp step against A3C's."""
+    invdm_coef: float = 0.3
+    """Weight of the InvDM (Eq. 5); not given in the paper. With ``invdm_update="separate"`` it
+    scales the InvDM's RMSProp step against A3C's; 0.3 had the best whole-run score of 0.1-10 in
+    a pilot (Bathroom, 4 goals, seeds 10-11; results/pilot-invdm-weight/). With ``"joint"`` it
+    weights the loss; the summed-loss Fig. 6 grid used 10 (book chapter 3)."""
     invdm_update: str = "separate"
     """How the InvDM's gradient reaches the shared layers (:meth:`Learner.apply_gradients`):
     ``separate`` (each loss clipped and normalised by RMSProp on its own, steps summed) or

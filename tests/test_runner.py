@@ -91,9 +91,9 @@ def test_identity_is_the_whole_configuration_but_bookkeeping_and_includes_the_ev
 
 def test_the_stored_fig6_results_are_recognised_and_left_untouched():
     before = sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir())
-    # the stored grid's InvDM runs summed the two losses (invdm_update="joint")
-    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8, invdm_update="joint"),
-                         RESULTS_DIR / "fig6")
+    # the stored grid's InvDM runs summed the two losses (invdm_update="joint") with the loss weighted 10
+    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8, invdm_update="joint",
+                                   invdm_coef=10.0), RESULTS_DIR / "fig6")
     assert len(status) == 96 and set(status.values()) == {"done"}
     assert sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir()) == before
     # a result from before `init` was a field: its commit had orthogonal weights and per-part clipping hard-wired ...
