@@ -63,6 +63,9 @@ def test_fig6_command_passes_the_invdm_weight_to_every_run(monkeypatch, tmp_path
         ("invdm", 4, 1000, 1.0), ("invdm+mgcl", 4, 1000, 1.0)}
     assert main(argv) == 0  # without the option, A3CConfig's default weight
     assert {c.invdm_coef for c in seen[-1][0]} == {A3CConfig().invdm_coef}
+    assert {c.seed for c in seen[-1][0]} == {0, 1} and {c.invdm_update for c in seen[-1][0]} == {"separate"}
+    assert main(argv + ["--first-seed", "10", "--invdm-update", "joint"]) == 0  # a pilot's seeds, the summed loss
+    assert {c.seed for c in seen[-1][0]} == {10, 11} and {c.invdm_update for c in seen[-1][0]} == {"joint"}
 
 
 def test_runner_writes_results_with_provenance_and_skips_finished_runs(tmp_path):
