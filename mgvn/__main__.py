@@ -1,11 +1,11 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
 traceback instead. Sizes whose memory estimate (:mod:`mgvn.resources`) exceeds
 the machine's are refused, and so are more than
 ``mgvn.resources.MAX_WORKERS_PER_CORE`` learner processes per core (more
-processes than cores only warn); ``fig6 --executor ray`` leaves that to Ray,
+processes than cores only warn); ``fig6``/``fig7 --executor ray`` leave that to Ray,
 whose nodes are not this machine.
 """
 
@@ -95,6 +95,27 @@ def frames_per_scene(text: str) -> int | dict[str, int]:
                                      f"(e.g. '{{\"Bathroom\": 200000}}'), got {text!r}")
 
 
+def frames_per_scene_count(text: str) -> int | dict[int, int]:
+    """``--frames`` of fig7: one positive integer for every run, or a JSON object number of scenes -> positive integer."""
+    try:
+        v = json.loads(text)
+    except json.JSONDecodeError:
+        v = None
+    if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+        return v
+    if isinstance(v, dict) and v:
+        out = {}
+        for k, n in v.items():
+            if not k.isdigit() or not 1 <= int(k) <= 4:
+                raise argparse.ArgumentTypeError(f"keys are numbers of scenes 1..4, got {k!r} in {text}")
+            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+                raise argparse.ArgumentTypeError(f"frames must be positive integers, got {json.dumps({k: n})}")
+            out[int(k)] = n
+        return out
+    raise argparse.ArgumentTypeError(f"expected a positive integer or a JSON object of number of scenes -> positive "
+                                     f"integer (e.g. '{{\"1\": 300000, \"4\": 2400000}}'), got {text!r}")
+
+
 # ------------------------------------------------------------------ the parser
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
@@ -104,6 +125,10 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 
     d = A3CConfig()
     p.add_argument("--scene", default=d.scene, choices=list(CATEGORIES))
+    p.add_argument("--scenes", nargs="+", default=None, choices=list(CATEGORIES),
+                   help="several scenes for one agent (Sec. V-C), --num-goals goals each; replaces --scene")
+    p.add_argument("--multibranch", action="store_true",
+                   help="with --scenes: one set of fully connected layers per scene (Sec. V-C)")
     p.add_argument("--scene-seed", type=non_negative_int, default=d.scene_seed)
     p.add_argument("--num-goals", type=positive_int, default=d.num_goals)
     p.add_argument("--method", default=d.method, choices=list(METHODS))
@@ -128,7 +153,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
 def _config(a) -> "A3CConfig":
     from .a3c import A3CConfig
 
-    return A3CConfig(scene=a.scene, scene_seed=a.scene_seed, num_goals=a.num_goals, method=a.method,
+    return A3CConfig(scene=a.scene, scenes=tuple(a.scenes) if a.scenes else None, multibranch=a.multibranch,
+                     scene_seed=a.scene_seed, num_goals=a.num_goals, method=a.method,
                      total_frames=a.frames, num_workers=a.workers, envs_per_worker=a.envs_per_worker, lr=a.lr,
                      rmsprop_eps=a.rmsprop_eps, seed=a.seed, checkpoint_every=a.checkpoint_every,
                      invdm_coef=a.invdm_coef, invdm_update=a.invdm_update, init=a.init, clip_per_part=not a.global_clip,
@@ -150,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="show the traceback of an error instead of one line")
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
-    sub = ap.add_subparsers(dest="cmd", required=True, metavar="{train,evaluate,fig6,diagnose,scene,classroom,budget}")
+    sub = ap.add_subparsers(dest="cmd", required=True,
+                            metavar="{train,evaluate,fig6,fig7,diagnose,scene,classroom,budget}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -187,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--invdm-update", default=None, choices=["separate", "joint"],
                    help="how the InvDM's gradient is combined with A3C's (default: A3CConfig's, separate)")
     _add_eval_args(g, "--eval-frames")
+    _add_fig7_parser(sub, debug)
     h = sub.add_parser("diagnose", parents=[debug],
                        help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
@@ -209,6 +237,50 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("name", nargs="?", choices=list(BUDGETS), help="the budget to save (omit to show the current one)")
     b.add_argument("--unset", action="store_true", help="remove the saved budget (back to the default)")
     return ap
+
+
+def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
+    """The options every grid shares: seeds, executor, learner sizes, checkpoints, the InvDM, evaluation."""
+    from .a3c import A3CConfig
+
+    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
+    g.add_argument("--first-seed", type=non_negative_int, default=0,
+                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
+    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
+    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
+    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
+    g.add_argument("--workers", type=positive_int, default=2)
+    g.add_argument("--envs-per-worker", type=positive_int, default=8)
+    g.add_argument("--checkpoint-every", type=positive_int, default=A3CConfig().checkpoint_every,
+                   help="frames between checkpoints of every run")
+    g.add_argument("--threads", type=non_negative_int, default=0,
+                   help="torch threads per worker of every run (0: the cores given to the run / workers); "
+                        "speed only, not part of a run's identity")
+    g.add_argument("--invdm-coef", type=non_negative_float, default=None,
+                   help="weight of the InvDM (Eq. 5) for every run (default: A3CConfig's); "
+                        "a grid with another weight needs its own --out, since runs are skipped by name")
+    g.add_argument("--invdm-update", default=None, choices=["separate", "joint"],
+                   help="how the InvDM's gradient is combined with A3C's (default: A3CConfig's, separate)")
+    _add_eval_args(g, "--eval-frames")
+
+
+def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
+    from .experiments import FIG7_GOALS, FIG7_MODELS, FIG7_SCALING
+
+    g = sub.add_parser("fig7", parents=[debug],
+                       help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
+    g.add_argument("--out", default="results/fig7")
+    g.add_argument("--frames", type=frames_per_scene_count, default=None,
+                   help='training frames per run: one number, or JSON per number of scenes, e.g. \'{"1": 300000, '
+                        '"4": 2400000}\' (default: mgvn.experiments.FIG7_FRAMES, placeholders until a pilot sizes them)')
+    g.add_argument("--goals", nargs="*", type=positive_int, default=None,
+                   help=f"goals per scene of the all-scenes part (default {' '.join(map(str, FIG7_GOALS))}); "
+                        "none (--goals with nothing after it) leaves that part out")
+    g.add_argument("--scaling", nargs="*", type=positive_int, default=None,
+                   help=f"numbers of scenes of the scaling study, 4 goals each (default "
+                        f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
+    g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
+    _add_grid_run_args(g)
 
 
 def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
@@ -330,11 +402,23 @@ def _run(a) -> int:
         raw["goals"] = tuple(raw["goals"]) if raw.get("goals") else None
         try:
             cfg = A3CConfig(**raw)
-            net = MultigoalNet(init=cfg.init)
+            net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
             net.load_state_dict(d["model"])
         except (TypeError, ValueError, RuntimeError) as e:
             raise UsageError(f"{a.checkpoint}: not a checkpoint of this mgvn's network "
                              f"({str(e).splitlines()[0] if str(e) else type(e).__name__})") from e
+        if cfg.scenes is not None:  # several scenes: each, and over all of them
+            from .experiments import evaluate_scenes
+            from .scenes.graph import load_scene
+
+            if a.scene_file is not None:
+                raise UsageError(f"{a.checkpoint} was trained on {len(cfg.scenes)} scenes; --scene-file is for one")
+            scenes = [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
+            goals = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scenes]
+            _check_evaluation(a.frames, a.episodes_per_goal, cfg.num_goals, max(sc.num_states for sc in scenes))
+            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal)
+            print(json.dumps(_finite({"overall": overall, "per_scene": per_scene}), indent=1))
+            return 0
         scene = _checkpoint_scene(cfg, a.checkpoint, a.scene_file)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
         _check_evaluation(a.frames, a.episodes_per_goal, len(goals), scene.num_states)
@@ -369,6 +453,8 @@ def _run(a) -> int:
         paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames,
                          eval_episodes_per_goal=a.eval_episodes_per_goal)
         print(f"{len(paths)} results in {a.out}")
+    elif a.cmd == "fig7":
+        _run_fig7(a)
     elif a.cmd == "diagnose":
         import time
 
@@ -430,6 +516,58 @@ def _run(a) -> int:
         print(f"{sc.name}: {sc.num_states} states, {len(sc.goal_candidates)} goal candidates, "
               f"diameter {int(sc.distances.max())} actions")
     return 0
+
+
+def _run_fig7(a) -> None:
+    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_MODELS, FIG7_SCALING,
+                              FIG7_SCENES, fig7_grid, run_grid)
+    from .scenes.graph import load_scene
+
+    goal_counts = FIG7_GOALS if a.goals is None else tuple(a.goals)
+    scaling = FIG7_SCALING if a.scaling is None else tuple(a.scaling)
+    bad = [k for k in scaling if k > len(FIG7_SCENES)]
+    if bad:
+        raise UsageError(f"--scaling {' '.join(map(str, bad))}: there are only {len(FIG7_SCENES)} scenes")
+    if not goal_counts and not scaling:
+        raise UsageError("--goals and --scaling both empty: the grid has no runs")
+    counts = sorted(({len(FIG7_SCENES)} if goal_counts else set()) | set(scaling))  # numbers of scenes of the grid
+    if a.frames is None:
+        frames = dict(FIG7_FRAMES)
+        if FIG7_FRAMES_ARE_PLACEHOLDERS:
+            _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
+    elif isinstance(a.frames, int):
+        frames = {k: a.frames for k in counts}
+    else:
+        frames = a.frames
+        missing = [k for k in counts if k not in frames]
+        if missing:
+            raise UsageError(f"--frames gives no frames for {', '.join(map(str, missing))} scene(s) "
+                             f"(it gives {', '.join(map(str, sorted(frames)))}); give every number of scenes of the grid")
+    kw = {"checkpoint_every": a.checkpoint_every, "threads_per_worker": a.threads}
+    if a.invdm_coef is not None:
+        kw["invdm_coef"] = a.invdm_coef
+    if a.invdm_update is not None:
+        kw["invdm_update"] = a.invdm_update
+    _check_out_dir("--out", a.out)
+    if a.workers * a.envs_per_worker < max(counts):
+        raise UsageError(f"--workers {a.workers} x --envs-per-worker {a.envs_per_worker} environments cannot cover "
+                         f"{max(counts)} scenes (each scene needs at least one environment)")
+    cfgs = fig7_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), goal_counts=goal_counts,
+                     scaling=scaling, models=a.models or tuple(FIG7_MODELS), num_workers=a.workers,
+                     envs_per_worker=a.envs_per_worker, **kw)
+    used = sorted({s for c in cfgs for s in c.scenes})
+    for s in used:  # every goal count must fit every room, before the first run trains
+        cands = len(load_scene(s, 0).goal_candidates)
+        too_many = sorted({c.num_goals for c in cfgs if s in c.scenes and c.num_goals > cands})
+        if too_many:
+            raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
+    if a.executor == "local":  # a Ray cluster's nodes are not this machine
+        biggest = max(cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
+        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
+    executor = _make_executor(a)
+    paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
+    print(f"{len(paths)} results in {a.out}")
 
 
 def _one_line(e: BaseException) -> str:

@@ -26,6 +26,15 @@ Implementation details, each marked in the code:
 8. The shared model, each learner's copy, its gradients and the RMSProp
    statistics are each one flat tensor (:mod:`mgvn.flatparams`): synchronising is
    one copy and each optimizer operation one kernel.
+9. Several scenes in one learner (Sec. V-C, ``A3CConfig.scenes``): the scenes'
+   tables are concatenated into one :class:`~mgvn.envs.SceneSet` with global state
+   ids, so acting and the batched forward stay one encoder call per step over all
+   scenes. Environment ``e`` of all learners' environments lives in scene
+   ``e % len(scenes)`` and cycles through that scene's goals; the scene of every
+   sample is the scene of its environment, and the multibranch network
+   (``multibranch=True``) routes each sample through its scene's fully connected
+   layers. MgCl relabels with the goals of the environment's own scene only; InvDM
+   pairs are consecutive views of one environment, so never cross scenes.
 """
 
 from __future__ import annotations
@@ -48,7 +57,7 @@ import torch
 import torch.multiprocessing as mp
 import torch.nn.functional as F
 
-from .envs import BatchedNavigation, resolve_goals
+from .envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
 from .flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_like
 from .invdm import invdm_batch, invdm_loss
 from .mgcl import relabel_for_goals
@@ -73,7 +82,14 @@ class A3CConfig:
     """Everything that defines a training run."""
 
     scene: str = "Bathroom"
-    """Scene category (Bathroom, Bedroom, LivingRoom, Kitchen)."""
+    """Scene category (Bathroom, Bedroom, LivingRoom, Kitchen); not used when ``scenes`` is given."""
+    scenes: tuple[str, ...] | None = None
+    """Several scene categories trained by one agent (Sec. V-C); ``None``: the one ``scene``.
+    Each is its room ``scene_seed`` with ``num_goals`` goals (chosen with ``goal_seed``);
+    environment ``e`` of all ``num_workers * envs_per_worker`` lives in scene ``e % len(scenes)``."""
+    multibranch: bool = False
+    """The multibranch model of Sec. V-C: one set of fully connected layers per scene (needs
+    ``scenes``); False is the single-branch model, every parameter shared."""
     scene_seed: int = 0
     """Which generated room of the category."""
     num_goals: int = 2
@@ -122,6 +138,20 @@ class A3CConfig:
     """Frames between checkpoints."""
     max_episode_steps: int = 5000
 
+    def __post_init__(self):
+        if isinstance(self.scenes, list):  # e.g. read back from JSON
+            object.__setattr__(self, "scenes", tuple(self.scenes))
+
+    @property
+    def scene_names(self) -> tuple[str, ...]:
+        """The scenes this run trains in: ``scenes``, or ``(scene,)``."""
+        return tuple(self.scenes) if self.scenes is not None else (self.scene,)
+
+    @property
+    def num_branches(self) -> int:
+        """Branches of the network's fully connected layers: one per scene if ``multibranch``, else 1."""
+        return len(self.scenes) if self.multibranch and self.scenes is not None else 1
+
     @property
     def use_invdm(self) -> bool:
         return METHODS[self.method][0]
@@ -140,8 +170,28 @@ class A3CConfig:
         ``check_scene=False`` when the scene is passed in (its name is then a label).
         """
         problems = []
-        if check_scene and self.scene not in CATEGORIES:
-            problems.append(f"unknown scene {self.scene!r} (choose one of {', '.join(CATEGORIES)})")
+        if self.scenes is None:
+            if check_scene and self.scene not in CATEGORIES:
+                problems.append(f"unknown scene {self.scene!r} (choose one of {', '.join(CATEGORIES)})")
+            if self.multibranch:
+                problems.append("multibranch needs several scenes (scenes=...)")
+        elif (isinstance(self.scenes, str) or not isinstance(self.scenes, tuple) or not self.scenes
+              or not all(isinstance(x, str) for x in self.scenes)):
+            problems.append(f"scenes must be a non-empty tuple of scene names, got {self.scenes!r}")
+        else:
+            unknown = [x for x in self.scenes if x not in CATEGORIES] if check_scene else []
+            if unknown:
+                problems.append(f"unknown scene(s) {unknown} in scenes (choose from {', '.join(CATEGORIES)})")
+            if len(set(self.scenes)) != len(self.scenes):
+                problems.append(f"scenes must not repeat a scene, got {list(self.scenes)}")
+            if self.goals is not None:
+                problems.append("explicit goals are for one scene; with scenes, give num_goals (goals per scene)")
+            if isinstance(self.num_workers, int) and isinstance(self.envs_per_worker, int) and \
+                    self.num_workers * self.envs_per_worker < len(self.scenes):
+                problems.append(f"{self.num_workers} x {self.envs_per_worker} environments cannot cover "
+                                f"{len(self.scenes)} scenes (each scene needs at least one environment)")
+        if not isinstance(self.multibranch, bool):
+            problems.append(f"multibranch must be True or False, got {self.multibranch!r}")
         if self.method not in METHODS:
             problems.append(f"unknown method {self.method!r} (choose one of {', '.join(METHODS)})")
         for name in ("lr", "rmsprop_eps", "gamma", "max_grad_norm"):
@@ -283,14 +333,20 @@ def observation_tensor(scene: SceneGraph) -> torch.Tensor:
         return torch.from_numpy(np.ascontiguousarray(scene.observations))
 
 
-def _scene_tables(scene: SceneGraph) -> dict:
+def _scene_tables(scene: SceneGraph | SceneSet) -> dict:
     """What a learner needs of a scene besides the observations (small, picklable)."""
+    if isinstance(scene, SceneSet):
+        return {"scene_set": [_scene_tables(sc) for sc in scene.scenes], "offsets": scene.offsets.tolist()}
     return {"name": scene.name, "transitions": np.asarray(scene.transitions), "distances": np.asarray(scene.distances),
             "cells": np.asarray(scene.cells), "headings": np.asarray(scene.headings),
             "goal_candidates": np.asarray(scene.goal_candidates)}
 
 
-def _scene_from_tables(tables: dict, observations: np.ndarray) -> SceneGraph:
+def _scene_from_tables(tables: dict, observations: np.ndarray) -> SceneGraph | SceneSet:
+    if "scene_set" in tables:  # each scene's views are a slice of the one (shared) table
+        o = tables["offsets"]
+        return SceneSet([_scene_from_tables(t, observations[o[k]:o[k + 1]]) for k, t in enumerate(tables["scene_set"])],
+                        observations=observations)
     return SceneGraph(tables["name"], observations, tables["transitions"], tables["distances"], tables["cells"],
                       tables["headings"], tables["goal_candidates"])
 
@@ -309,6 +365,7 @@ class Rollout(NamedTuple):
     bootstrap_value: torch.Tensor  # (B,): V(s_T, g_T) after the last step (Eq. 1)
     goals_reached: int
     episode_lengths: list[int]
+    goals_reached_per_scene: list[int] | None = None  # (S,) with several scenes, else None
 
 
 class RolloutOutputs(NamedTuple):
@@ -352,19 +409,38 @@ class Learner:
         # the encoder's input for every view, computed once: (N, 3, 84, 84) float32 (may be shared)
         self.inputs = inputs if inputs is not None else Encoder.preprocess(obs_table)
         self.goals = goals
-        self.env = BatchedNavigation(scene, goals, cfg.envs_per_worker, seed=seed, max_episode_steps=cfg.max_episode_steps)
+        B = cfg.envs_per_worker
+        self.env_scene = self.goal_scene = None  # (B,), (G,): the scene of each environment and goal (several scenes)
+        if isinstance(scene, SceneSet):  # detail 9: global state ids; goals scene after scene
+            where, local = scene.local_ids(goals)
+            self.env = MultiSceneNavigation(scene, [local[where == k] for k in range(scene.num_scenes)], B, seed=seed,
+                                            max_episode_steps=cfg.max_episode_steps, env_offset=rank * B)
+            if not np.array_equal(self.env.goals, goals):
+                raise ValueError("with several scenes, goals must be listed scene after scene (as _prepare lists them)")
+            self.env_scene = torch.from_numpy(self.env.scene_of_env)
+            self.goal_scene = torch.from_numpy(self.env.goal_scene)
+        else:
+            self.env = BatchedNavigation(scene, goals, B, seed=seed, max_episode_steps=cfg.max_episode_steps)
         self.transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
         self.shared_net, self.optimizer = shared_net, optimizer
         self.invdm_optimizer = invdm_optimizer  # the InvDM's own statistics (invdm_update="separate")
         if cfg.use_invdm and cfg.invdm_update == "separate" and invdm_optimizer is None:
             raise ValueError('invdm_update="separate" needs an invdm_optimizer (see make_optimizers)')
         torch.manual_seed(seed)
-        self.net = MultigoalNet()
+        self.net = MultigoalNet(branches=cfg.num_branches)
+        # the scene of every sample as the branched layers read it, routed once (None: one branch, nothing to select)
+        self.branched = self.net.branches > 1
+        self.branch_env = self.branch_goal = self.branch_steps = self.branch_views = None
+        if self.branched:
+            T, steps = cfg.t_max, self.env_scene.expand(cfg.t_max, -1)
+            self.branch_env = self.net.route(self.env_scene)  # (B,): acting
+            self.branch_goal = self.net.route(self.goal_scene)  # (G,): the goal images
+            self.branch_steps = self.net.route(steps)  # (T, B): the rollout's samples and InvDM pairs
+            self.branch_views = self.net.route(torch.cat([steps.flatten(), self.goal_scene]))  # (T * B + G,): forward
         # parameters and gradients as one tensor each (mgvn.flatparams): one copy to synchronise
         self._flat_mine, self._flat_grad = flatten_parameters_(self.net), flatten_gradients_(self.net)
         self._flat_shared = as_flat(list(shared_net.parameters()))
         self.gen = torch.Generator().manual_seed(seed)
-        B = cfg.envs_per_worker
         self.lstm_state = self.net.initial_state(B)
         self.episode_starts = torch.ones(B, dtype=torch.bool)  # episodes that begin at the next step
         self.goal_states = torch.as_tensor(goals, dtype=torch.long)  # (G,)
@@ -406,13 +482,16 @@ class Learner:
         policy_loss, value_loss, entropy = a3c_losses(out.logits, out.values, rollout.actions, returns)  # Eq. 2-4
         n_samples = rollout.actions.numel()
         stats = {"frames": n_samples, "episodes": rollout.goals_reached, "episode_lengths": rollout.episode_lengths}
+        if rollout.goals_reached_per_scene is not None:
+            stats["episodes_per_scene"] = rollout.goals_reached_per_scene
         # MgCl: extra rollouts for the other goals passed on the way (Algorithm 1)
         relabelled = 0
         if cfg.use_mgcl and len(self.goals) > 1:
             steps, envs, goal_slots, goal_returns = self.relabel(rollout)
             if len(steps):
-                logits, values = net.heads(net.h_a(out.features[steps, envs], out.goal_features[goal_slots]),
-                                           out.lstm_h[steps, envs])
+                branch = self.net.route(self.env_scene[envs]) if self.branched else None
+                logits, values = net.heads(net.h_a(out.features[steps, envs], out.goal_features[goal_slots], branch),
+                                           out.lstm_h[steps, envs], branch)
                 pl, vl, en = a3c_losses(logits, values, rollout.actions[steps, envs], goal_returns)
                 policy_loss, value_loss, entropy = policy_loss + pl, value_loss + vl, entropy + en
                 relabelled = len(steps)
@@ -423,7 +502,7 @@ class Learner:
         if cfg.use_invdm:
             before, after, labels, valid = invdm_batch(out.features, rollout.actions, rollout.dones, self.prev_f,
                                                        self.prev_action, self.prev_done)
-            invdm, accuracy, n_pairs = invdm_loss(net.invdm_logits(before, after), labels, valid)
+            invdm, accuracy, n_pairs = invdm_loss(net.invdm_logits(before, after, self.branch_steps), labels, valid)
             stats.update(invdm_loss=float(invdm.detach()), invdm_acc=accuracy, invdm_pairs=n_pairs)
         self.prev_f, self.prev_action, self.prev_done = (out.features[-1].detach(), rollout.actions[-1].clone(),
                                                          rollout.dones[-1].clone())
@@ -433,6 +512,7 @@ class Learner:
         return stats
 
     # -- the steps of an update
+
 
     @_timed("sync")
     def sync_weights(self) -> None:
@@ -462,13 +542,15 @@ class Learner:
         rewards, dones, starts = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool), torch.empty(T, B, dtype=torch.bool)
         reached = np.empty((T, B), dtype=np.int64)
         goals_reached, lengths = 0, []
-        f_goals = net.encoder(self.goal_inputs)  # (G, 256)
+        per_scene = None if self.env_scene is None else np.zeros(self.env.scene_set.num_scenes, np.int64)
+        be = self.branch_env  # (B,) or None
+        f_goals = net.encoder(self.goal_inputs, self.branch_goal)  # (G, 256)
         lstm_start = h, c = self.lstm_state
         for t in range(T):
             states[t], goal_slots[t], starts[t] = torch.from_numpy(env.state), torch.from_numpy(env.goal_index), self.episode_starts
-            f_s = net.encoder(self.inputs[states[t]])
+            f_s = net.encoder(self.inputs[states[t]], be)
             h, c = net.recur(f_s, (h, c), starts[t])
-            logits, _ = net.heads(net.h_a(f_s, f_goals[goal_slots[t]]), h)
+            logits, _ = net.heads(net.h_a(f_s, f_goals[goal_slots[t]], be), h, be)
             actions[t] = torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1)
             a = actions[t].numpy()
             reached[t] = self.transitions[env.state, a]
@@ -480,15 +562,17 @@ class Learner:
             dones[t] = torch.from_numpy(step.terminated | step.truncated)
             rewards[t] = torch.from_numpy(step.reward)
             goals_reached += int(step.terminated.sum())
+            if per_scene is not None:
+                per_scene += np.bincount(env.scene_of_env[step.terminated], minlength=len(per_scene))
             lengths.extend(episode_steps[step.terminated].tolist())
             self.episode_starts = dones[t].clone()
         # bootstrap V(s_T, g_T) (Eq. 1); n_step_returns ignores it where the episode ended
-        f_last = net.encoder(self.inputs[torch.from_numpy(env.state)])
+        f_last = net.encoder(self.inputs[torch.from_numpy(env.state)], be)
         h_last, _ = net.recur(f_last, (h, c), self.episode_starts)
-        _, bootstrap = net.heads(net.h_a(f_last, f_goals[torch.from_numpy(env.goal_index)]), h_last)
+        _, bootstrap = net.heads(net.h_a(f_last, f_goals[torch.from_numpy(env.goal_index)], be), h_last, be)
         self.lstm_state = (h, c)
         return Rollout(states, goal_slots, actions, rewards, dones, starts, reached, lstm_start, bootstrap,
-                       goals_reached, lengths)
+                       goals_reached, lengths, None if per_scene is None else per_scene.tolist())
 
     @_timed("forward")
     def forward(self, rollout: Rollout) -> RolloutOutputs:
@@ -500,7 +584,8 @@ class Learner:
         """
         net = self.net
         T, B = rollout.actions.shape
-        f = net.encoder(self.inputs[torch.cat([rollout.states.flatten(), self.goal_states])])
+        branch = self.branch_steps  # (T, B) or None
+        f = net.encoder(self.inputs[torch.cat([rollout.states.flatten(), self.goal_states])], self.branch_views)
         features, goal_features = f[:T * B].view(T, B, -1), f[T * B:]
         h, c = rollout.lstm_start
         lstm_h = []
@@ -508,7 +593,7 @@ class Learner:
             h, c = net.recur(features[t], (h, c), rollout.episode_starts[t])
             lstm_h.append(h)
         lstm_h = torch.stack(lstm_h)
-        logits, values = net.heads(net.h_a(features, goal_features[rollout.goal_slots]), lstm_h)
+        logits, values = net.heads(net.h_a(features, goal_features[rollout.goal_slots], branch), lstm_h, branch)
         return RolloutOutputs(features, goal_features, lstm_h, logits, values)
 
     def relabel(self, rollout: Rollout):
@@ -516,14 +601,16 @@ class Learner:
 
         Each relabelled sample is step ``steps[i]`` of environment ``envs[i]``, acted for
         another goal, with goal ``goal_slots[i]`` (an index into the goals) and return ``returns[i]``
-        (:func:`mgvn.mgcl.relabel_for_goals`).
+        (:func:`mgvn.mgcl.relabel_for_goals`). With several scenes, an environment's rollout is
+        relabelled only with the goals of its own scene.
         """
         acting_goals = self.goals[rollout.goal_slots.numpy()]
         dones = rollout.dones.numpy()
         slot_of = {int(g): k for k, g in enumerate(self.goals)}
         steps, envs, slots, returns = [], [], [], []
         for b in range(rollout.actions.shape[1]):
-            for rl in relabel_for_goals(rollout.reached[:, b], acting_goals[:, b], dones[:, b], self.goals,
+            goal_set = self.goals if self.env_scene is None else self.goals[self.env.goal_scene == self.env.scene_of_env[b]]
+            for rl in relabel_for_goals(rollout.reached[:, b], acting_goals[:, b], dones[:, b], goal_set,
                                         self.cfg.gamma):
                 steps.append(rl.steps)
                 envs.append(np.full(len(rl.steps), b))
@@ -607,6 +694,16 @@ class TrainResult:
     frames: int
     wall_time: float  # seconds of training, summed over every sitting of a resumed run
     stats: dict
+    scene_set: SceneSet | None = None  # the scenes of a run with several (goals are global ids of it), else None
+    scene_curves: np.ndarray | None = None  # (S, n): episodes of each scene's environments per 2000-frame window
+
+    @property
+    def goals_per_scene(self) -> dict[str, list[int]]:
+        """``scene name -> its goals`` as local state ids (one entry for a one-scene run)."""
+        if self.scene_set is None:
+            return {self.config.scene: self.goals.tolist()}
+        where, local = self.scene_set.local_ids(self.goals)
+        return {name: local[where == k].tolist() for k, name in enumerate(self.scene_set.names)}
 
     @property
     def curve_frames(self) -> np.ndarray:
@@ -654,13 +751,15 @@ def _threads(cfg: A3CConfig) -> int:
 
 
 def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None,
-                     wall_time_s: float = 0.0, invdm_square_avg=None) -> None:
+                     wall_time_s: float = 0.0, invdm_square_avg=None, scene_curves=None) -> None:
     """Write a checkpoint atomically; ``wall_time_s`` is the training time of every sitting so far."""
     payload = {"model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
                "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
                "learner": learner_state or {}, "wall_time_s": float(wall_time_s)}
     if invdm_square_avg is not None:
         payload["invdm_square_avg"] = [v.clone() for v in invdm_square_avg]
+    if scene_curves is not None:
+        payload["scene_curves"] = [[int(x) for x in c] for c in scene_curves]
     # a temporary name of this writer's own (host, process, object): two writers never share one
     tmp = path.with_name(f"{path.name}.{platform.node()}.{os.getpid()}.{id(payload):x}.tmp")
     try:
@@ -675,8 +774,10 @@ def load_checkpoint(path: str | Path) -> dict:
     return torch.load(path, weights_only=True)
 
 
-def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
+def _prepare(cfg: A3CConfig, scene):
     cfg.validate(check_scene=scene is None)
+    if cfg.scenes is not None:
+        return _prepare_scene_set(cfg, scene)
     scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
     if cfg.goals is None and cfg.num_goals > len(scene.goal_candidates):
         raise ValueError(f"num_goals={cfg.num_goals} exceeds the {len(scene.goal_candidates)} goal candidates of {scene.name}")
@@ -687,13 +788,36 @@ def _prepare(cfg: A3CConfig, scene: SceneGraph | None):
     return scene, goals
 
 
+def _prepare_scene_set(cfg: A3CConfig, scenes) -> tuple[SceneSet, np.ndarray]:
+    """The scenes of ``cfg.scenes`` as one :class:`SceneSet`, and every scene's goals in global ids, scene after scene."""
+    if scenes is None:
+        scenes = [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
+    if isinstance(scenes, SceneGraph):
+        raise TypeError(f"cfg.scenes names {len(cfg.scenes)} scenes: pass one SceneGraph per scene (a list), not one")
+    scene_set = scenes if isinstance(scenes, SceneSet) else SceneSet(scenes)
+    if scene_set.num_scenes != len(cfg.scenes):
+        raise ValueError(f"cfg.scenes names {len(cfg.scenes)} scenes, {scene_set.num_scenes} were passed")
+    goals = []
+    for k, sc in enumerate(scene_set.scenes):
+        if cfg.num_goals > len(sc.goal_candidates):
+            raise ValueError(f"num_goals={cfg.num_goals} exceeds the {len(sc.goal_candidates)} goal candidates of {sc.name}")
+        goals.append(scene_set.global_ids(k, resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed)))
+    check_memory(training_bytes(cfg, scene_set.num_states),
+                 f"{cfg.num_workers} worker(s) x {cfg.envs_per_worker} environments, {cfg.total_frames} frames",
+                 "use fewer environments per worker or workers")
+    return scene_set, np.concatenate(goals)
+
+
 # What mgvn did before these configuration fields were added (read from older checkpoints).
 _BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False, "invdm_update": "joint"}
 
 
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
-          scene: SceneGraph | None = None, callback=None) -> TrainResult:
-    """Train ``cfg.method`` on ``cfg.scene``; resume from ``checkpoint`` if it exists.
+          scene: SceneGraph | Sequence[SceneGraph] | SceneSet | None = None, callback=None) -> TrainResult:
+    """Train ``cfg.method`` on ``cfg.scene`` (or ``cfg.scenes``); resume from ``checkpoint`` if it exists.
+
+    ``scene``: the prebuilt scene (its name is then a label), or, with ``cfg.scenes``, one
+    prebuilt scene per name of ``cfg.scenes`` (a sequence, or a :class:`~mgvn.envs.SceneSet`).
 
     ``progress`` (on by default) draws a progress bar: a widget in Jupyter, text in
     a terminal; ``MGVN_PROGRESS=0`` in the environment turns it off (the book build
@@ -711,11 +835,12 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     """
     scene, goals = _prepare(cfg, scene)
     torch.manual_seed(cfg.seed)
-    net = MultigoalNet(init=cfg.init)
+    net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
     flatten_parameters_(net)  # the shared model as one tensor (mgvn.flatparams)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
     invdm_square_avg = SharedRMSprop.make_state(list(net.parameters())) if separate_invdm(cfg) else None
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
+    scene_curves = [[] for _ in range(scene.num_scenes)] if isinstance(scene, SceneSet) else None
     prior_wall = 0.0
     ckpt = Path(checkpoint) if checkpoint else None
     if ckpt is not None and ckpt.exists():
@@ -738,6 +863,8 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
             for v, s in zip(invdm_square_avg, d["invdm_square_avg"]):
                 v.copy_(s)
         frames, curve, stats = d["frames"], list(d["curve"]), json.loads(d["stats"])
+        if scene_curves is not None:
+            scene_curves = [list(c) for c in d["scene_curves"]]
         learner_state = d["learner"] or None
         prior_wall = float(d.get("wall_time_s", 0.0))  # the sittings before this one
     if ckpt is not None:
@@ -753,13 +880,17 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     try:
         if cfg.num_workers == 1:
             frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
-                               learner_state, ckpt, bar, callback, elapsed)
+                               learner_state, ckpt, bar, callback, elapsed, scene_curves)
         else:
             frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
-                                ckpt, bar, callback, elapsed)
+                                ckpt, bar, callback, elapsed, scene_curves)
     finally:
         bar.close()
-    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats)
+    per_scene = None
+    if scene_curves is not None:  # every scene's curve as long as the overall one
+        per_scene = np.array([c + [0] * (len(curve) - len(c)) for c in scene_curves], dtype=np.int64)
+    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats,
+                       scene if isinstance(scene, SceneSet) else None, per_scene)
 
 
 def _record(curve: list[int], frames_after: int, episodes: int) -> None:
@@ -768,6 +899,13 @@ def _record(curve: list[int], frames_after: int, episodes: int) -> None:
     while len(curve) <= k:
         curve.append(0)
     curve[k] += episodes
+
+
+def _record_scenes(scene_curves: list[list[int]] | None, frames_after: int, s: dict) -> None:
+    """:func:`_record` for each scene's curve (several scenes): its environments' episodes."""
+    if scene_curves is not None:
+        for c, episodes in zip(scene_curves, s["episodes_per_scene"]):
+            _record(c, frames_after, episodes)
 
 
 def _accumulate(stats: dict, s: dict) -> None:
@@ -780,7 +918,7 @@ def _accumulate(stats: dict, s: dict) -> None:
 
 
 def _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, learner_state,
-              ckpt, bar, callback=None, elapsed=lambda: 0.0) -> int:
+              ckpt, bar, callback=None, elapsed=lambda: 0.0, scene_curves=None) -> int:
     torch.set_num_threads(_threads(cfg))
     opt, invdm_opt = make_optimizers(cfg, list(net.parameters()), square_avg, invdm_square_avg)
     learner = Learner(cfg, 0, scene, obs_table, goals, net, opt, invdm_optimizer=invdm_opt)
@@ -791,13 +929,14 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, f
         s = learner.rollout_and_update()
         frames += s["frames"]
         _record(curve, frames, s["episodes"])
+        _record_scenes(scene_curves, frames, s)
         _accumulate(stats, s)
         bar.update(s["frames"], curve)
         if callback is not None:
             callback(frames, s, net)
         if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
             _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict(), elapsed(),
-                             invdm_square_avg)
+                             invdm_square_avg, scene_curves)
             next_ckpt += cfg.checkpoint_every
     return frames
 
@@ -812,7 +951,7 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
     try:
         torch.set_num_threads(_threads(cfg))
         scene = _scene_from_tables(tables, obs_table.numpy())  # observations stay in shared memory
-        net = MultigoalNet(init="pytorch")  # its values are replaced by the shared model's
+        net = MultigoalNet(init="pytorch", branches=cfg.num_branches)  # its values are replaced by the shared model's
         flatten_parameters_(net, storage=shared_params)  # the shared model, rebuilt on its shared tensor
         params = list(net.parameters())
         invdm_square_avg = None if shared_invdm_square_avg is None else views_like(shared_invdm_square_avg, params)
@@ -841,7 +980,7 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
 
 
 def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, ckpt, bar,
-               callback=None, elapsed=lambda: 0.0) -> int:
+               callback=None, elapsed=lambda: 0.0, scene_curves=None) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
     inputs = Encoder.preprocess(obs_table).share_memory_()  # the encoder's input table, once for all workers
@@ -879,6 +1018,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
                 continue
             for s in payload:
                 _record(curve, s["frames_after"], s["episodes"])
+                _record_scenes(scene_curves, s["frames_after"], s)
                 _accumulate(stats, s)
                 bar.update(s["frames"], curve)
                 frames = max(frames, s["frames_after"])
@@ -886,7 +1026,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
                     callback(frames, s, net)
             if ckpt is not None and frames >= next_ckpt:
                 _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
-                                 invdm_square_avg=invdm_square_avg)
+                                 invdm_square_avg=invdm_square_avg, scene_curves=scene_curves)
                 next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     finally:
         stop.set()
@@ -897,7 +1037,7 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
                 p.join()
     if ckpt is not None:
         _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
-                         invdm_square_avg=invdm_square_avg)
+                         invdm_square_avg=invdm_square_avg, scene_curves=scene_curves)
     return frames
 
 
@@ -920,10 +1060,17 @@ class NetworkPolicy:
     """A trained network as a policy (see :mod:`mgvn.evaluation`): greedy or sampling.
 
     Goal features are encoded once per goal and cached (exact: no gradients while acting).
+    ``branch``: the scene index of ``scene`` among the scenes a multibranch network was
+    trained on (its fully connected layers' branch); a one-branch network needs none.
     """
 
-    def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True):
+    def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True, branch: int | None = None):
+        if net.branches > 1 and (isinstance(branch, bool) or not isinstance(branch, int)
+                                 or not 0 <= branch < net.branches):
+            raise ValueError(f"a multibranch network ({net.branches} scenes) acts in one scene's branch: give "
+                             f"branch=0..{net.branches - 1} (the scene's index in the run's scenes), got {branch!r}")
         self.net, self.scene, self.greedy = net.eval(), scene, greedy
+        self.branch = branch if net.branches > 1 else None
         self.obs = observation_tensor(scene)
         self.inputs = Encoder.preprocess(self.obs)  # (N, 3, 84, 84): the encoder's input for every view, once
         self._goal_row = np.full(scene.num_states, -1, dtype=np.int64)  # state -> row of _goal_table
@@ -935,7 +1082,8 @@ class NetworkPolicy:
         missing = np.unique(goals[self._goal_row[goals] < 0])
         if len(missing):
             self._goal_row[missing] = len(self._goal_table) + np.arange(len(missing))
-            self._goal_table = torch.cat([self._goal_table, self.net.encoder(self.inputs[torch.from_numpy(missing)])])
+            self._goal_table = torch.cat([self._goal_table,
+                                          self.net.encoder(self.inputs[torch.from_numpy(missing)], self.branch)])
         return self._goal_table[torch.from_numpy(self._goal_row[goals])]
 
     def reset(self, mask: np.ndarray) -> None:
@@ -950,11 +1098,11 @@ class NetworkPolicy:
     def _forward(self, states, goals):
         if self.lstm_state is None or len(self.lstm_state[0]) != len(states):
             self.reset(np.ones(len(states), dtype=bool))
-        f_s = self.net.encoder(self.inputs[torch.as_tensor(np.asarray(states, dtype=np.int64))])
+        f_s = self.net.encoder(self.inputs[torch.as_tensor(np.asarray(states, dtype=np.int64))], self.branch)
         self.lstm_state = self.net.recur(f_s, self.lstm_state, self._reset)
         self._reset = torch.zeros(len(states), dtype=torch.bool)
         goal_features = self._goal_features(np.asarray(goals, dtype=np.int64))
-        logits, _ = self.net.heads(self.net.h_a(f_s, goal_features), self.lstm_state[0])
+        logits, _ = self.net.heads(self.net.h_a(f_s, goal_features, self.branch), self.lstm_state[0], self.branch)
         return logits
 
     def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:

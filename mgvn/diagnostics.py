@@ -18,7 +18,7 @@ from .nets import MultigoalNet
 
 
 @torch.no_grad()
-def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, goals) -> dict:
+def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, goals, branch: int | None = None) -> dict:
     """Statistics of the network's features over every view of a scene.
 
     ``observations: (N, 84, 84, 3) uint8`` (a scene's observation table);
@@ -27,8 +27,10 @@ def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, g
 
     Returns fractions of dead units in the encoder output ``f`` (256) and in
     ``h_a`` (256), their mean activations, and the mean largest action
-    probability (1/3 uniform, 1 deterministic).
+    probability (1/3 uniform, 1 deterministic). ``branch``: the scene's branch of a
+    multibranch network (its index among the run's scenes).
     """
+    branch = branch if net.branches > 1 else None
     with warnings.catch_warnings():  # a read-only table: nothing here writes to it
         warnings.simplefilter("ignore", UserWarning)
         obs = torch.as_tensor(np.asarray(observations))
@@ -37,12 +39,12 @@ def feature_health(net: MultigoalNet, observations: torch.Tensor | np.ndarray, g
         raise ValueError(f"observations must be (N, H, W, 3), got {tuple(obs.shape)}")
     if len(goals) == 0 or int(goals.min()) < 0 or int(goals.max()) >= len(obs):
         raise ValueError(f"goals must be 1 or more states in [0, {len(obs)}), got {goals.tolist()}")
-    f = net.encoder(obs)  # (N, 256)
+    f = net.encoder(obs, branch)  # (N, 256)
     f_goal = f[goals]  # (G, 256)
     n, g = len(f), len(goals)
     f_s = f.repeat_interleave(g, 0)  # (N*G, 256): every view with every goal
-    h_a = net.h_a(f_s, f_goal.repeat(n, 1))
-    logits, _ = net.heads(h_a, torch.zeros(len(h_a), net.hidden))
+    h_a = net.h_a(f_s, f_goal.repeat(n, 1), branch)
+    logits, _ = net.heads(h_a, torch.zeros(len(h_a), net.hidden), branch)
     return {"encoder_dead": float((f > 0).any(0).logical_not().float().mean()),
             "h_a_dead": float((h_a > 0).any(0).logical_not().float().mean()),
             "encoder_mean": float(f.mean()), "h_a_mean": float(h_a.mean()),

@@ -18,8 +18,8 @@ from gymnasium import spaces
 from .scenes.graph import ACTION_NAMES, MOVE_FORWARD, ROTATE_LEFT, ROTATE_RIGHT, SceneGraph, load_scene
 from .scenes.spec import CATEGORIES
 
-__all__ = ["NavigationEnv", "BatchedNavigation", "ENV_IDS", "MAX_EPISODE_STEPS", "MOVE_FORWARD",
-           "ROTATE_LEFT", "ROTATE_RIGHT", "ACTION_NAMES", "resolve_goals"]
+__all__ = ["NavigationEnv", "BatchedNavigation", "SceneSet", "MultiSceneNavigation", "ENV_IDS", "MAX_EPISODE_STEPS",
+           "MOVE_FORWARD", "ROTATE_LEFT", "ROTATE_RIGHT", "ACTION_NAMES", "resolve_goals"]
 
 # Sec. V: training episodes "will not terminate until the agent reaches the goal". A random walk reaches a
 # goal of the largest room in about a thousand steps on average; this cap only
@@ -251,6 +251,170 @@ class BatchedNavigation:
         done = terminated | truncated
         if done.any():
             self.goal_index[done] = (self.goal_index[done] + 1) % len(self.goals)
+            self.goal[done] = self.goals[self.goal_index[done]]
+            self._reset_where(done)
+        return BatchStep(self.state.copy(), reward, terminated, truncated, self.goal.copy(), prev_goal)
+
+
+class SceneSet:
+    """Several scenes as one table of views, with global state ids (Sec. V-C: one agent, several scenes).
+
+    State ``i`` of scene ``s`` has the global id ``offsets[s] + i``. The tables a learner
+    reads are concatenated: ``observations (N, 84, 84, 3) uint8`` (``N`` = all scenes'
+    states), ``transitions (N, 3)`` in global ids (a move never leaves its scene), and
+    ``scene_of_state (N,)``. Distances stay per scene (``scenes[s].distances``): pairs
+    of states of different scenes have none. ``observations`` may be given already
+    concatenated (a worker rebuilds the set on a shared table this way).
+    """
+
+    def __init__(self, scenes: Sequence[SceneGraph], observations: np.ndarray | None = None):
+        scenes = tuple(scenes)
+        if not scenes:
+            raise ValueError("a SceneSet needs at least one scene")
+        bad = [type(s).__name__ for s in scenes if not isinstance(s, SceneGraph)]
+        if bad:
+            raise TypeError(f"scenes must be SceneGraphs (from mgvn.scenes.load_scene), got {', '.join(bad)}")
+        names = [s.name for s in scenes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"the scenes of a SceneSet must have distinct names, got {names}")
+        shapes = {s.observations.shape[1:] for s in scenes}
+        if len(shapes) != 1:
+            raise ValueError(f"the scenes' views must have one size, got {sorted(shapes)}")
+        self.scenes = scenes
+        sizes = np.array([s.num_states for s in scenes], dtype=np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)  # (S + 1,)
+        if observations is None:
+            observations = np.concatenate([np.asarray(s.observations) for s in scenes])
+        if observations.shape[0] != self.offsets[-1]:
+            raise ValueError(f"observations hold {observations.shape[0]} views, the scenes {self.offsets[-1]}")
+        self.observations = observations
+        self.transitions = np.concatenate([np.asarray(s.transitions, dtype=np.int64) + o
+                                           for s, o in zip(scenes, self.offsets[:-1])])
+        self.scene_of_state = np.repeat(np.arange(len(scenes)), sizes)
+
+    @property
+    def name(self) -> str:
+        return "+".join(s.name for s in self.scenes)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.scenes)
+
+    @property
+    def num_scenes(self) -> int:
+        return len(self.scenes)
+
+    @property
+    def num_states(self) -> int:
+        return int(self.offsets[-1])
+
+    def global_ids(self, scene: int, states) -> np.ndarray:
+        """Scene ``scene``'s local state ids -> global ids."""
+        return np.asarray(states, dtype=np.int64) + self.offsets[scene]
+
+    def local_ids(self, states) -> tuple[np.ndarray, np.ndarray]:
+        """Global ids -> ``(scene index, local id)``."""
+        states = np.asarray(states, dtype=np.int64)
+        scene = self.scene_of_state[states]
+        return scene, states - self.offsets[scene]
+
+
+class MultiSceneNavigation:
+    """``num_envs`` navigation episodes in several scenes, stepped at once by table lookup.
+
+    Environment ``b`` is environment ``e = env_offset + b`` of a run (a learner of rank
+    ``r`` with ``B`` environments passes ``env_offset = r * B``): it lives in scene
+    ``e % S`` for good, so the scenes take turns over all environments of all learners
+    and each scene gets an equal share of them, to one environment. States and goals are global ids of ``scene_set``
+    (:class:`SceneSet`); ``goals`` is every scene's goals, scene after scene, and
+    ``goal_index`` points into it. Each environment cycles through the goals of its own
+    scene (Sec. V, as :class:`BatchedNavigation` does for one scene); an episode that
+    ends is reset on the spot to a random start of the same scene that can reach the
+    next goal.
+
+    ``goals_per_scene``: one sequence of local goal ids per scene (checked against its
+    goal candidates).
+    """
+
+    def __init__(self, scene_set: SceneSet, goals_per_scene: Sequence[Sequence[int]], num_envs: int, seed: int = 0,
+                 max_episode_steps: int = MAX_EPISODE_STEPS, env_offset: int = 0):
+        if not isinstance(scene_set, SceneSet):
+            raise TypeError(f"scene_set must be a SceneSet, got {type(scene_set).__name__}")
+        S = scene_set.num_scenes
+        if len(goals_per_scene) != S:
+            raise ValueError(f"goals_per_scene must give the goals of each of the {S} scenes, got {len(goals_per_scene)}")
+        self.scene_set = scene_set
+        self.num_envs = _check_int("num_envs", num_envs)
+        if self.num_envs < 1:
+            raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+        self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps)
+        self.rng = np.random.default_rng(_check_int("seed", seed))
+        local = [resolve_goals(sc, g, 1, 0) for sc, g in zip(scene_set.scenes, goals_per_scene)]
+        self.goal_count = np.array([len(g) for g in local], dtype=np.int64)  # (S,)
+        self.goal_first = np.concatenate([[0], np.cumsum(self.goal_count)[:-1]]).astype(np.int64)  # (S,)
+        self.goals = np.concatenate([scene_set.global_ids(s, g) for s, g in enumerate(local)])  # (G,) global ids
+        self.goal_scene = np.repeat(np.arange(S), self.goal_count)  # (G,)
+        env = _check_int("env_offset", env_offset) + np.arange(self.num_envs)  # index among all of a run's environments
+        if env[0] < 0:
+            raise ValueError(f"env_offset must be >= 0, got {env_offset}")
+        self.scene_of_env = env % S  # (B,)
+        self._T = scene_set.transitions
+        self._sizes = np.diff(scene_set.offsets)  # (S,)
+        # _can_start[state, slot]: a start from which goal `slot` can be reached (same scene, not the goal)
+        self._can_start = np.zeros((scene_set.num_states, len(self.goals)), dtype=bool)
+        for s, (sc, g) in enumerate(zip(scene_set.scenes, local)):  # once, at construction
+            o, k = scene_set.offsets[s], self.goal_first[s]
+            self._can_start[o:o + sc.num_states, k:k + len(g)] = sc.distances[:, g] > 0
+        # the environments of one scene start with its goals in turn
+        self.goal_index = self.goal_first[self.scene_of_env] + (env // S) % self.goal_count[self.scene_of_env]
+        self.goal = self.goals[self.goal_index]
+        self.state = np.zeros(self.num_envs, dtype=np.int64)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self._reset_where(np.ones(self.num_envs, dtype=bool))
+
+    def _draw_starts(self, idx: np.ndarray) -> np.ndarray:
+        scene = self.scene_of_env[idx]
+        return self.scene_set.offsets[scene] + self.rng.integers(0, self._sizes[scene])
+
+    def _reset_where(self, mask: np.ndarray) -> None:
+        idx = np.flatnonzero(mask)
+        if len(idx) == 0:
+            return
+        start = self._draw_starts(idx)
+        gi = self.goal_index[idx]
+        clash = ~self._can_start[start, gi]  # on the goal itself, or cannot reach it: drawn again
+        while clash.any():
+            start[clash] = self._draw_starts(idx[clash])
+            clash = ~self._can_start[start, gi]
+        self.state[idx] = start
+        self.steps[idx] = 0
+
+    def observation(self) -> np.ndarray:
+        return self.scene_set.observations[self.state]
+
+    def goal_observation(self) -> np.ndarray:
+        return self.scene_set.observations[self.goal]
+
+    def step(self, actions: np.ndarray) -> BatchStep:
+        """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
+        actions = np.asarray(actions)
+        if actions.dtype.kind not in "iu" or actions.shape != self.state.shape:
+            raise TypeError(f"actions must be an integer array of shape ({self.num_envs},) with values 0, 1, 2; "
+                            f"got {actions.dtype} of shape {actions.shape}")
+        if actions.min() < 0 or actions.max() > 2:
+            raise ValueError(f"actions must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight); "
+                             f"got values from {actions.min()} to {actions.max()}")
+        self.state = self._T[self.state, actions]
+        self.steps += 1
+        terminated = self.state == self.goal
+        truncated = ~terminated & (self.steps >= self.max_episode_steps)
+        reward = terminated.astype(np.float32)
+        prev_goal = self.goal.copy()
+        done = terminated | truncated
+        if done.any():
+            scene = self.scene_of_env[done]
+            first, count = self.goal_first[scene], self.goal_count[scene]
+            self.goal_index[done] = first + (self.goal_index[done] - first + 1) % count  # the next goal of its scene
             self.goal[done] = self.goals[self.goal_index[done]]
             self._reset_where(done)
         return BatchStep(self.state.copy(), reward, terminated, truncated, self.goal.copy(), prev_goal)

@@ -16,6 +16,7 @@ from .evaluation import spl
 from .experiments import frames_to_reach
 from .invdm import invdm_batch
 from .mgcl import relabel_for_goals
+from .nets import BranchedLinear, MultigoalNet
 
 
 def _returns_cases(rng):
@@ -231,3 +232,73 @@ def check_frames_to_reach(fn) -> str:
             f"oracle={r['final_eval']['oracle']['episodes_per_2000_frames']}, fraction={f:.3f}\n"
             f"got {got}, expected {want}")
     return f"frames to reach: all {len(cases)} cases agree with mgvn.experiments.frames_to_reach"
+
+
+def _branch_cases(rng):
+    # (branches, n, in, out, scene): unsorted scenes, one sample, a scene with no sample, square layers
+    yield 2, 4, 3, 3, [1, 0, 0, 1]
+    yield 3, 5, 4, 2, [2, 2, 0, 2, 0]  # scene 1 has no sample
+    yield 3, 1, 2, 2, [1]
+    yield 4, 6, 5, 5, [3, 2, 1, 0, 3, 1]
+    for _ in range(12):
+        S, n = int(rng.integers(2, 5)), int(rng.integers(1, 9))
+        d = int(rng.integers(2, 6))
+        yield S, n, d, int(rng.choice([d, int(rng.integers(1, 6))])), rng.integers(0, S, n).tolist()
+
+
+def check_branch_selection(fn) -> str:
+    """``fn(x (n, in), weight (S, in, out), bias (S, out), scene (n,) long) -> (n, out)``: sample ``i`` through branch ``scene[i]``.
+
+    Compared with :class:`mgvn.nets.BranchedLinear`: the outputs, and the gradients of
+    each sample's output w.r.t. the weights and biases (``torch.autograd.grad``), which
+    must reach only the branch of that sample's scene.
+    """
+    rng = np.random.default_rng(6)
+    cases = list(_branch_cases(rng))
+    for k, (S, n, d_in, d_out, scene) in enumerate(cases):
+        layer = BranchedLinear(S, d_in, d_out)
+        with torch.no_grad():
+            layer.bias.normal_()  # biases that differ between branches
+        x = torch.tensor(rng.normal(size=(n, d_in)), dtype=torch.float32)
+        s = torch.tensor(scene)
+        where = f"case {k}: {S} branches, scene={scene}, x of shape {(n, d_in)}, weight {(S, d_in, d_out)}"
+        want = layer(x, s)
+        w, b = layer.weight.detach().clone().requires_grad_(True), layer.bias.detach().clone().requires_grad_(True)
+        got = fn(x.clone(), w, b, s.clone())
+        assert isinstance(got, torch.Tensor), f"{where}\nreturn a torch tensor, got {type(got).__name__}"
+        assert tuple(got.shape) == (n, d_out), f"{where}\nshape {tuple(got.shape)}, expected {(n, d_out)}"
+        assert torch.allclose(got, want, atol=1e-5), (
+            f"{where}\ngot {np.round(got.detach().numpy(), 3).tolist()}\nexpected {np.round(want.detach().numpy(), 3).tolist()}")
+        assert got.requires_grad, f"{where}\nthe output carries no gradient: compute it from weight and bias"
+        for i in range(n):
+            gw, gb = torch.autograd.grad(got[i].sum(), (w, b), retain_graph=True, allow_unused=True)
+            gw = torch.zeros_like(w) if gw is None else gw
+            gb = torch.zeros_like(b) if gb is None else gb
+            others = [j for j in range(S) if j != scene[i]]
+            assert float(gw[others].abs().sum() + gb[others].abs().sum()) == 0.0, (
+                f"{where}\nthe gradient of sample {i} (scene {scene[i]}) reaches branch(es) "
+                f"{[j for j in others if gw[j].abs().sum() + gb[j].abs().sum() > 0]}")
+            assert torch.allclose(gw[scene[i]], x[i].unsqueeze(1).expand(d_in, d_out), atol=1e-5) and \
+                torch.allclose(gb[scene[i]], torch.ones(d_out)), (
+                    f"{where}\nthe gradient of sample {i} w.r.t. its branch (scene {scene[i]}) is not that of "
+                    "x[i] @ weight[s] + bias[s]")
+    return f"branch selection: all {len(cases)} cases agree with mgvn.nets.BranchedLinear, outputs and gradients"
+
+
+def check_per_scene_parameters(names) -> str:
+    """``names``: the parameter names of a :class:`~mgvn.nets.MultigoalNet` that have one copy per scene.
+
+    Compared with the multibranch network's branched layers (:class:`~mgvn.nets.BranchedLinear`).
+    """
+    net = MultigoalNet(branches=2)
+    branched = {n for n, m in net.named_modules() if isinstance(m, BranchedLinear)}
+    want = {f"{m}.{p}" for m in branched for p in ("weight", "bias")}
+    all_names = {n for n, _ in net.named_parameters()}
+    got = set(names)
+    unknown = sorted(got - all_names)
+    assert not unknown, f"not parameters of MultigoalNet: {unknown} (see dict(net.named_parameters()))"
+    shared = sorted(got - want)
+    assert not shared, f"shared by every scene, not per scene: {shared}"
+    missing = sorted(want - got)
+    assert not missing, f"also per scene: {missing}"
+    return f"per-scene parameters: all {len(want)} named, none of the shared ones"

@@ -1,4 +1,4 @@
-"""The paper's figures as grids of runs, and their analysis (Fig. 6).
+"""The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7).
 
 Each (configuration, seed) run writes its own JSON result file: the learning
 curve (episodes per 2000 frames against frames), the final evaluation of the
@@ -21,8 +21,8 @@ import numpy as np
 
 from .a3c import METHODS, A3CConfig
 from .runner import (LocalExecutor, RayExecutor, RunConflictError, _finite, _run_job,  # noqa: F401  (re-exported)
-                     _write_json_atomic, evaluate_policy, final_checkpoint_path, grid_status, make_executor,
-                     provenance, read_events, run_grid, run_identity, run_name, run_one)
+                     _write_json_atomic, evaluate_policy, evaluate_scenes, final_checkpoint_path, grid_status,
+                     make_executor, provenance, read_events, run_grid, run_identity, run_name, run_one)
 
 RESULTS_DIR = Path(__file__).resolve().parent.parent / "results"  # the committed full-budget results
 FIG6_SCENES = ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")
@@ -317,4 +317,186 @@ def pilot_scores(results: Sequence[dict], field: str = "invdm_coef") -> list[dic
         for row in rows:
             row["best"] = row is top
             row["tie"] = row is not top and top["mean"][0] - row["mean"][0] <= MARGIN * top["oracle"]
+    return rows
+
+
+# ------------------------------------------------------------------ Fig. 7: several scenes, one agent
+
+FIG7_SCENES = FIG6_SCENES  # the order in which the scaling study adds scenes (the paper's order, Sec. V)
+FIG7_GOALS = (2, 4)  # goals per scene with all four scenes (Sec. V-C)
+FIG7_SCALING = (1, 2, 3, 4)  # numbers of scenes in the scaling study, 4 goals per scene
+FIG7_SCALING_GOALS = 4
+FIG7_METHOD = "invdm+mgcl"
+FIG7_MODELS = {"single-branch": False, "multibranch": True}  # name -> A3CConfig.multibranch
+# PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
+# that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
+# Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
+# scene's work in one run.
+FIG7_FRAMES = {k: sum(FIG6_FRAMES[s] for s in FIG7_SCENES[:k]) for k in FIG7_SCALING}
+FIG7_FRAMES_ARE_PLACEHOLDERS = True
+
+
+def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
+              goal_counts: Sequence[int] = FIG7_GOALS, scaling: Sequence[int] = FIG7_SCALING,
+              models: Sequence[str] = tuple(FIG7_MODELS), scenes: Sequence[str] = FIG7_SCENES,
+              **overrides) -> list[A3CConfig]:
+    """The configurations of Fig. 7 (Sec. V-C): one InvDM+MgCl agent in several scenes at once.
+
+    Two parts, each for every model of ``models`` (``single-branch``, ``multibranch``) and seed:
+
+    - all of ``scenes`` with each goal count of ``goal_counts`` goals per scene;
+    - the scaling study: the first ``k`` of ``scenes`` for each ``k`` in ``scaling``,
+      :data:`FIG7_SCALING_GOALS` goals per scene.
+
+    A configuration in both parts (all scenes, 4 goals) is listed once, and so is the one-scene
+    point of the scaling study: with one scene the multibranch network has one branch, the
+    single-branch network, so it is the single-branch run (the analysis uses it for both).
+    ``frames`` maps the number of scenes to training frames per run (default
+    :data:`FIG7_FRAMES`, placeholders until a pilot sizes them); ``overrides`` set any other
+    :class:`A3CConfig` field for every run.
+    """
+    frames = dict(FIG7_FRAMES if frames is None else frames)
+    unknown = [m for m in models if m not in FIG7_MODELS]
+    if unknown:
+        raise ValueError(f"unknown model(s) {unknown} (choose from {', '.join(FIG7_MODELS)})")
+    bad = [k for k in scaling if not 1 <= k <= len(scenes)]
+    if bad:
+        raise ValueError(f"scaling: numbers of scenes must be in 1..{len(scenes)}, got {bad}")
+    parts = [(tuple(scenes), k) for k in goal_counts] + [(tuple(scenes[:k]), FIG7_SCALING_GOALS) for k in scaling]
+    missing = sorted({len(sc) for sc, _ in parts} - set(frames))
+    if missing:
+        raise ValueError(f"frames gives no training frames for {missing} scene(s) (it gives {sorted(frames)})")
+    out, seen = [], set()
+    for seed in seeds:  # seeds outermost: a grid cut short still has every cell for the first seeds
+        for sc, k in parts:
+            for model in models:
+                multibranch = FIG7_MODELS[model] and len(sc) > 1
+                key = (sc, k, multibranch, seed)
+                if key in seen:
+                    continue
+                seen.add(key)
+                cfg = A3CConfig(scenes=sc, num_goals=k, method=FIG7_METHOD, multibranch=multibranch, seed=seed,
+                                total_frames=int(frames[len(sc)]), **overrides)
+                cfg.validate()
+                out.append(cfg)
+    return out
+
+
+def _fig7_cell(result: dict) -> tuple[tuple[str, ...], int, str]:
+    c = result["config"]
+    return tuple(c["scenes"]), int(c["num_goals"]), "multibranch" if c.get("multibranch") else "single-branch"
+
+
+def fig7_cells(results: Sequence[dict]) -> dict:
+    """``(scenes, goals per scene, model) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds.
+
+    Only results with several scenes' fields (``config["scenes"]``) count. A one-scene run
+    is the cell of both models (the two networks coincide there, see :func:`fig7_grid`).
+    """
+    groups: dict = {}
+    for r in results:
+        if not r.get("config", {}).get("scenes"):
+            continue
+        sc, k, model = _fig7_cell(r)
+        for m in (FIG7_MODELS if len(sc) == 1 else (model,)):
+            groups.setdefault((sc, k, m), []).append(run_scores(r))
+    out = {}
+    for key, rows in groups.items():
+        out[key] = {m: (float(np.mean([x[m] for x in rows])), _std([x[m] for x in rows]), len(rows))
+                    for m in ("final", "mean")}
+        out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
+    return out
+
+
+def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, smooth: int = 5,
+                scene: str | None = None) -> dict:
+    """``model -> (frames (T,), curves (S, T))`` for one Fig. 7 panel, truncated to the shortest run.
+
+    ``scene=None``: the overall curve (episodes per 2000 frames over all scenes' goals, the
+    paper's metric); a scene's name: the episodes of that scene's environments in the same
+    2000-frame windows of the run (the scene curves add up to the overall one).
+    """
+    out = {}
+    for model in FIG7_MODELS:
+        rs = [r for r in results if r.get("config", {}).get("scenes")
+              and _fig7_cell(r)[:2] == (tuple(scenes), num_goals)
+              and (_fig7_cell(r)[2] == model or len(scenes) == 1)]
+        if not rs:
+            continue
+        raw = [complete_curve(r) if scene is None else
+               np.asarray(r["scene_curves"][scene], dtype=float)[:len(complete_curve(r))] for r in rs]
+        n = min(len(c) for c in raw)
+        c = np.array([smooth_curve(x[:n], smooth) for x in raw])
+        out[model] = (np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:], c)
+    return out
+
+
+def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
+    """Claim C6 (paper Sec. V-C) against the stored runs, with Fig. 6's tie rule (:data:`MARGIN`).
+
+    Rows, each with ``claim``, ``text``, ``measured``, ``verdict`` (``holds``, ``partly (w/n)``,
+    ``fails`` or ``not measured``), ``wins`` and ``cells``:
+
+    - ``C6a``: multibranch beats single-branch, all four scenes, in every goal count, by
+      ``metric`` (``mean``: the whole run, speed and reward together);
+    - ``C6b``: the same by the reward reached (``final``: the last tenth of training);
+    - ``C6c``: multibranch is robust to the number of scenes: for each number of scenes
+      ``k > 1`` of the scaling study, its score per oracle drops from one scene by at most
+      :data:`MARGIN`; the note says whether single-branch drops by more.
+
+    A win is a gap larger than :data:`MARGIN` of the cell's oracle, cell by cell; a tie is no win.
+    """
+    cells = fig7_cells(results)
+
+    def verdict(w, n):
+        if n == 0:
+            return "not measured"
+        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
+
+    rows = []
+    four = sorted({(sc, k) for sc, k, _ in cells if len(sc) == len(FIG7_SCENES)}, key=lambda x: x[1])
+    for cid, what, m in (("C6a", "speed and reward (whole run)", metric), ("C6b", "reward reached (last tenth)", "final")):
+        w, n, notes = 0, 0, []
+        for sc, k in four:
+            a, b = cells.get((sc, k, "multibranch")), cells.get((sc, k, "single-branch"))
+            if a is None or b is None:
+                continue
+            n += 1
+            gap, margin = a[m][0] - b[m][0], MARGIN * a["oracle"]
+            w += gap > margin
+            notes.append(f"{len(sc)} scenes, {k}g: multibranch {a[m][0]:.0f} vs single-branch {b[m][0]:.0f}"
+                         f"{_tag(gap, margin)}")
+        rows.append({"claim": cid, "text": f"multibranch beats single-branch in every configuration: {what}",
+                     "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else
+                                 "needs multibranch and single-branch runs in all four scenes",
+                     "verdict": verdict(w, n), "wins": w, "cells": n})
+    # C6c: scores per oracle as scenes are added, against one scene
+    k_goals = FIG7_SCALING_GOALS
+    ladder = sorted({sc for sc, k, _ in cells if k == k_goals}, key=len)
+    one = [sc for sc in ladder if len(sc) == 1]
+    w, n, notes = 0, 0, []
+
+    def per_oracle(sc, model):
+        c = cells.get((sc, k_goals, model))
+        return None if c is None else c[metric][0] / max(c["oracle"], 1e-9)
+
+    if one:
+        for sc in ladder:
+            if len(sc) == 1:
+                continue
+            drop = {model: None if per_oracle(sc, model) is None else per_oracle(one[0], model) - per_oracle(sc, model)
+                    for model in FIG7_MODELS}
+            if drop["multibranch"] is None:
+                continue
+            n += 1
+            w += drop["multibranch"] <= MARGIN
+            sb = drop["single-branch"]
+            notes.append(f"{len(sc)} scenes: drop per oracle, multibranch {drop['multibranch']:.2f}"
+                         + ("" if drop["multibranch"] <= MARGIN else " (drops)")
+                         + ("" if sb is None else f", single-branch {sb:.2f}"
+                            + (" (drops)" if sb > MARGIN else " (holds too)")))
+    rows.append({"claim": "C6c", "text": "multibranch is robust to more scenes: from one scene to k scenes its score "
+                                         f"per oracle drops by at most {MARGIN:.0%} ({k_goals} goals per scene)",
+                 "measured": "; ".join(notes) or "needs the scaling study (one scene and more, 4 goals each)",
+                 "verdict": verdict(w, n), "wins": w, "cells": n})
     return rows

@@ -53,7 +53,8 @@ def scene_bytes(num_states: int) -> int:
 
 def training_bytes(cfg, num_states: int | None = None) -> int:
     """Estimated peak memory of ``mgvn.a3c.train(cfg)``, its process and its learners together."""
-    n = num_states or CATEGORY_STATES.get(cfg.scene, _DEFAULT_STATES)
+    # several scenes (A3CConfig.scenes) are one table of all their states
+    n = num_states or sum(CATEGORY_STATES.get(s, _DEFAULT_STATES) for s in (getattr(cfg, "scenes", None) or (cfg.scene,)))
     learners = cfg.num_workers
     processes = 1 if learners == 1 else 1 + learners  # the synchronous learner runs in-process
     per_learner = cfg.envs_per_worker * env_bytes(cfg.t_max) + n * n * 5 + n * 36

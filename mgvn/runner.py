@@ -120,6 +120,11 @@ def provenance() -> dict:
 
 
 def run_name(cfg: A3CConfig) -> str:
+    """``Bathroom-s0_2goals_a3c_seed0``; with several scenes
+    ``Bathroom+Bedroom-s0_4goals_invdm+mgcl_multibranch_seed0`` (or ``_single-branch_``)."""
+    if cfg.scenes is not None:
+        model = "multibranch" if cfg.multibranch else "single-branch"
+        return f"{'+'.join(cfg.scenes)}-s{cfg.scene_seed}_{cfg.num_goals}goals_{cfg.method}_{model}_seed{cfg.seed}"
     return f"{cfg.scene}-s{cfg.scene_seed}_{cfg.num_goals}goals_{cfg.method}_seed{cfg.seed}"
 
 
@@ -202,8 +207,15 @@ def run_identity(cfg: A3CConfig, eval_frames: int = DEFAULT_EVAL_FRAMES,
     return _without_unused_fields(d)
 
 
+# Fields added for several scenes (Sec. V-C), left out of a one-scene run's identity at their defaults:
+# a one-scene run keeps the identity (and hash) it had before they existed.
+MULTISCENE_DEFAULTS = {"scenes": None, "multibranch": False}
+
+
 def _without_unused_fields(identity: dict) -> dict:
-    """``identity`` without the InvDM's fields where the method has no InvDM (they change nothing there)."""
+    """``identity`` without the fields that change nothing for it: the InvDM's where the method has no
+    InvDM, and the multi-scene fields of a one-scene run (:data:`MULTISCENE_DEFAULTS`)."""
+    identity = {k: v for k, v in identity.items() if not (k in MULTISCENE_DEFAULTS and v == MULTISCENE_DEFAULTS[k])}
     if METHODS.get(identity.get("method"), (True,))[0]:
         return identity
     return {k: v for k, v in identity.items() if k not in INVDM_ONLY_FIELDS}
@@ -473,16 +485,51 @@ def acquire_claim(out_dir: str | Path, run: str, identity: dict | None = None) -
 
 # ------------------------------------------------------------------ one run
 
-def evaluate_policy(result_net, scene, goals, frames: int, episodes_per_goal: int, seed: int = 12345) -> dict:
-    """Greedy and sampling evaluation of a trained network, beside random and oracle."""
+def evaluate_policy(result_net, scene, goals, frames: int, episodes_per_goal: int, seed: int = 12345,
+                    branch: int | None = None) -> dict:
+    """Greedy and sampling evaluation of a trained network, beside random and oracle.
+
+    ``branch``: the scene's index among a multibranch network's scenes (see :class:`NetworkPolicy`).
+    """
     out = {}
     for name, greedy in (("greedy", True), ("sampling", False)):
-        ep = evaluate_episodes(scene, NetworkPolicy(result_net, scene, greedy), goals, episodes_per_goal, seed=seed)
-        out[name] = {"episodes_per_2000_frames": evaluate_frames(scene, NetworkPolicy(result_net, scene, greedy), goals,
-                                                                 frames, seed=seed), **ep.summary()}
+        ep = evaluate_episodes(scene, NetworkPolicy(result_net, scene, greedy, branch), goals, episodes_per_goal,
+                               seed=seed)
+        out[name] = {"episodes_per_2000_frames": evaluate_frames(scene, NetworkPolicy(result_net, scene, greedy, branch),
+                                                                 goals, frames, seed=seed), **ep.summary()}
     out["random"] = {"episodes_per_2000_frames": evaluate_frames(scene, RandomPolicy(), goals, frames, seed=seed)}
     out["oracle"] = {"episodes_per_2000_frames": evaluate_frames(scene, ShortestPathPolicy(scene), goals, frames, seed=seed)}
     return out
+
+
+def evaluate_scenes(result_net, scenes, goals_per_scene, frames: int, episodes_per_goal: int,
+                    seed: int = 12345) -> tuple[dict, dict]:
+    """:func:`evaluate_policy` in each of several scenes, and over all of them: ``(overall, per_scene)``.
+
+    ``scenes``: the run's scenes in order (a multibranch network acts in branch ``k`` in
+    scene ``k``); ``goals_per_scene``: each scene's goals (local ids). Each scene is
+    evaluated for ``frames`` frames on its own goals. ``overall`` has
+    :func:`evaluate_policy`'s layout: the paper's metric over all scenes' goals (all
+    episodes over all frames, so the mean of the scenes' values), and the episode
+    statistics over every scene's episodes (means over scenes, each with the same
+    number of episodes per goal and the same number of goals). ``per_scene`` maps scene
+    name to its :func:`evaluate_policy`.
+    """
+    per_scene = {sc.name: evaluate_policy(result_net, sc, g, frames, episodes_per_goal, seed=seed, branch=k)
+                 for k, (sc, g) in enumerate(zip(scenes, goals_per_scene))}
+    overall = {}
+    for policy in ("greedy", "sampling", "random", "oracle"):
+        rows = [r[policy] for r in per_scene.values()]
+        overall[policy] = {key: _mean_or_none([row[key] for row in rows]) for key in rows[0]}
+        if "episodes" in rows[0]:
+            overall[policy]["episodes"] = int(sum(row["episodes"] for row in rows))
+    return overall, per_scene
+
+
+def _mean_or_none(values):
+    """The mean of the finite values (a mean length of no successful episode is NaN); None if there are none."""
+    v = [float(x) for x in values if x is not None and x == x]
+    return float(np.mean(v)) if v else None
 
 
 def _check_result(path: Path, identity: dict, out_dir) -> bool:
@@ -558,16 +605,27 @@ def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_
         res = train(run_cfg, checkpoint=ckpt, progress=progress, callback=claim.check)
         slot = run_cfg.num_workers * run_cfg.threads_per_worker
         torch.set_num_threads(slot if slot > 0 else (os.cpu_count() or 1))  # the run's cores, its workers gone
-        scene = load_scene(cfg.scene, cfg.scene_seed)
-        evaluation = evaluate_policy(res.net, scene, res.goals, eval_frames, eval_episodes_per_goal)
-        stats = {k: v for k, v in res.stats.items() if k != "episode_lengths"}
+        stats = {k: v for k, v in res.stats.items() if k not in ("episode_lengths", "episodes_per_scene")}
+        multi = {}
+        if cfg.scenes is None:
+            scene = load_scene(cfg.scene, cfg.scene_seed)
+            evaluation = evaluate_policy(res.net, scene, res.goals, eval_frames, eval_episodes_per_goal)
+            health = feature_health(res.net, scene.observations, res.goals)
+        else:  # several scenes (Sec. V-C): evaluated in each, and over all of them
+            scenes = res.scene_set.scenes
+            goals = res.goals_per_scene
+            evaluation, per_scene = evaluate_scenes(res.net, scenes, [goals[sc.name] for sc in scenes], eval_frames,
+                                                    eval_episodes_per_goal)
+            health = feature_health(res.net, scenes[0].observations, goals[scenes[0].name], branch=0)
+            multi = {"scenes": list(res.scene_set.names), "goals_per_scene": goals, "final_eval_per_scene": per_scene,
+                     "scene_curves": {n: c.tolist() for n, c in zip(res.scene_set.names, res.scene_curves)}}
         payload = {"name": name, "config": dataclasses.asdict(run_cfg), "seed": cfg.seed,
                    "config_hash": identity_hash(identity), "eval_frames": int(eval_frames),
                    "eval_episodes_per_goal": int(eval_episodes_per_goal),
                    "goals": res.goals.tolist(), "curve_frames": res.curve_frames.tolist(), "curve": res.curve.tolist(),
                    "frames": res.frames, "train_wall_time_s": res.wall_time, "wall_time_s": time.time() - t0,
-                   "final_eval": evaluation, "train_stats": stats,
-                   "feature_health": feature_health(res.net, scene.observations, res.goals), "provenance": provenance()}
+                   "final_eval": evaluation, "train_stats": stats, **multi,
+                   "feature_health": health, "provenance": provenance()}
         claim.check()
         _write_json_atomic(path, payload)
         if ckpt.exists():
