@@ -24,8 +24,8 @@ from mgvn.scenes.spec import small_room
 
 @pytest.fixture(scope="module")
 def rooms():
-    """Two tiny rooms of different sizes: 24 and 36 states."""
-    return [build_graph(small_room(3, 2, 0)), build_graph(small_room(3, 3, 1))]
+    """Two tiny rooms of different sizes: 32 and 36 states."""
+    return [build_graph(small_room(4, 2, 0)), build_graph(small_room(3, 3, 1))]
 
 
 @pytest.fixture(scope="module")
@@ -58,13 +58,13 @@ def test_a_branched_layer_sends_each_sample_through_its_scenes_matrix():
 def test_a_samples_gradient_reaches_only_its_scenes_branch_and_the_shared_layers():
     torch.manual_seed(0)
     net = MultigoalNet(branches=3)
-    obs = torch.randint(0, 256, (4, 84, 84, 3), dtype=torch.uint8)
+    obs, goal, nxt = (torch.randint(0, 256, (4, 84, 84, 3), dtype=torch.uint8) for _ in range(3))
     scene = torch.tensor([2, 0, 1, 2])
-    route = net.route(scene)
-    f = net.encoder(obs, route)
+    route = net.route(scene)  # the goal and the next view of each sample are in its scene too
+    f, f_goal, f_next = (net.encoder(x, route) for x in (obs, goal, nxt))
     h, _ = net.recur(f, net.initial_state(4))
-    logits, value = net.heads(net.h_a(f, f.flip(0), route), h, route)
-    invdm = net.invdm_logits(f, f.flip(0), route)
+    logits, value = net.heads(net.h_a(f, f_goal, route), h, route)
+    invdm = net.invdm_logits(f, f_next, route)
     branched = {n: p for n, p in net.named_parameters()
                 if isinstance(net.get_submodule(n.rsplit(".", 1)[0]), BranchedLinear)}
     assert {n.rsplit(".", 1)[0] for n in branched} == {"encoder.fc", "fc_a", "action_predictor.0", "action_predictor.2",
