@@ -533,8 +533,6 @@ def _run_fig7(a) -> None:
     counts = sorted(({len(FIG7_SCENES)} if goal_counts else set()) | set(scaling))  # numbers of scenes of the grid
     if a.frames is None:
         frames = dict(FIG7_FRAMES)
-        if FIG7_FRAMES_ARE_PLACEHOLDERS:
-            _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
     elif isinstance(a.frames, int):
         frames = {k: a.frames for k in counts}
     else:
@@ -566,6 +564,8 @@ def _run_fig7(a) -> None:
         _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
     executor = _make_executor(a)
+    if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed
+        _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
     paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
     print(f"{len(paths)} results in {a.out}")
 

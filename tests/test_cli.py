@@ -97,6 +97,15 @@ BAD_ARGS = {
     "fig6 zero eval episodes": (["fig6", "--eval-episodes-per-goal", "0"], ["--eval-episodes-per-goal"]),
     "fig6 ray address without ray": (["fig6", "--ray-address", "10.0.0.1:6379"], ["--ray-address"]),
     "fig6 unknown executor": (["fig6", "--executor", "slurm"], ["--executor"]),
+    "fig7 frames for five scenes": (["fig7", "--frames", '{"5": 10}'], ["--frames", "'5'"]),
+    "fig7 frames miss a number of scenes": (["fig7", "--frames", '{"4": 100}', "--scaling", "2"], ["--frames", "2"]),
+    "fig7 scaling beyond the scenes": (["fig7", "--scaling", "5"], ["--scaling 5", "4 scenes"]),
+    "fig7 unknown model": (["fig7", "--models", "triple"], ["--models", "'triple'"]),
+    "fig7 too few environments for the scenes": (["fig7", "--workers", "1", "--envs-per-worker", "2"],
+                                                 ["cannot cover 4 scenes"]),
+    "fig7 no runs": (["fig7", "--goals", "--scaling"], ["no runs"]),
+    "train multibranch without scenes": (["train", "--multibranch"], ["multibranch needs several scenes"]),
+    "train scenes repeated": (["train", "--scenes", "Bathroom", "Bathroom"], ["must not repeat"]),
     "unknown command": (["fly"], ["fly"]),
     "no command": ([], ["required"]),
     "scene unknown category": (["scene", "Garage"], ["'Garage'"]),
@@ -106,7 +115,7 @@ BAD_ARGS = {
 @pytest.mark.parametrize("case", BAD_ARGS, ids=list(BAD_ARGS))
 def test_bad_arguments_are_one_line_before_any_work(case, capsys, no_work, tmp_path):
     argv, words = BAD_ARGS[case]
-    if argv and argv[0] in ("train", "fig6"):
+    if argv and argv[0] in ("train", "fig6", "fig7"):
         argv = argv + ["--out", str(tmp_path / "out")]
     rc, _, err = cli(argv, capsys)
     assert_one_line_error(rc, err, *words)
@@ -188,6 +197,26 @@ def test_fig6_frames_per_scene_json(capsys, no_work, tmp_path):
                       "--frames", '{"Bathroom": 1000, "Bedroom": 2000}', "--out", str(tmp_path)], capsys)
     assert rc == 0, err
     assert {(c.scene, c.total_frames) for c in no_work[0][1]} == {("Bathroom", 1000), ("Bedroom", 2000)}
+
+
+def test_fig7_passes_its_grid_of_several_scenes_to_the_runner(capsys, no_work, tmp_path):
+    rc, _, err = cli(["fig7", "--seeds", "1", "--goals", "2", "--scaling", "2", "--frames", '{"2": 3000, "4": 5000}',
+                      "--checkpoint-every", "1000", "--eval-frames", "700", "--eval-episodes-per-goal", "4",
+                      "--out", str(tmp_path)], capsys)
+    assert rc == 0, err
+    (_, cfgs, executor, eval_frames, eval_eps), = no_work
+    assert sorted((len(c.scenes), c.num_goals, c.multibranch, c.total_frames) for c in cfgs) == [
+        (2, 4, False, 3000), (2, 4, True, 3000), (4, 2, False, 5000), (4, 2, True, 5000)]
+    assert {c.checkpoint_every for c in cfgs} == {1000} and (eval_frames, eval_eps) == (700, 4)
+    assert hasattr(executor, "run_all")
+
+
+def test_fig7_warns_that_its_default_frames_are_placeholders(capsys, no_work, tmp_path):
+    rc, _, err = cli(["fig7", "--seeds", "1", "--models", "multibranch", "--out", str(tmp_path)], capsys)
+    assert rc == 0 and "placeholders" in err, err
+    cfgs = no_work[0][1]
+    assert {c.scenes for c in cfgs} == {("Bathroom",), ("Bathroom", "Bedroom"), ("Bathroom", "Bedroom", "Kitchen"),
+                                        ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")}
 
 
 # ------------------------------------------------------------------ evaluate: files
