@@ -65,6 +65,10 @@ def trace_training(cfg, every_frames: int = 8000, scene=None, progress: bool = F
     if not isinstance(every_frames, int) or every_frames < 1:
         raise ValueError(f"every_frames must be a positive integer, got {every_frames!r}")
     scene, goals = _prepare(cfg, scene)
+    views, health_goals, branch = scene.observations, goals, None
+    if cfg.num_branches > 1:  # a multibranch network: the health of the first scene's branch, on its views
+        where, local = scene.local_ids(goals)
+        views, health_goals, branch = scene.scenes[0].observations, local[where == 0], 0
     rows: list[dict] = []
     window = {"start": 0, "episodes": 0, "entropy": [], "grad_norm": [], "invdm_acc": []}
 
@@ -79,7 +83,7 @@ def trace_training(cfg, every_frames: int = 8000, scene=None, progress: bool = F
             rows.append({"frames": int(frames), "episodes_per_2000_frames": 2000 * window["episodes"] / n,
                          "entropy": float(np.mean(window["entropy"])), "grad_norm": float(np.mean(window["grad_norm"])),
                          "invdm_acc": float(np.mean(window["invdm_acc"])) if window["invdm_acc"] else None,
-                         **feature_health(net, scene.observations, goals)})
+                         **feature_health(net, views, health_goals, branch)})
             window.update(start=frames, episodes=0, entropy=[], grad_norm=[], invdm_acc=[])
 
     train(cfg, progress=progress, scene=scene, callback=record)

@@ -331,6 +331,21 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
     assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
 
 
+def test_a_multi_scene_checkpoint_is_evaluated_in_each_scene_and_overall(tmp_path, capsys):
+    from mgvn.__main__ import main
+
+    cfg = A3CConfig(scenes=("Bathroom", "Bedroom"), multibranch=True, num_goals=2, method="invdm+mgcl", num_workers=1,
+                    envs_per_worker=2, total_frames=20, checkpoint_every=10)
+    train(cfg, checkpoint=tmp_path / "two.pt", progress=False)
+    assert main(["evaluate", str(tmp_path / "two.pt"), "--frames", "200", "--episodes-per-goal", "1"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["per_scene"]) == {"Bathroom-0", "Bedroom-0"}
+    for policy in ("greedy", "sampling", "random", "oracle"):
+        values = [out["per_scene"][s][policy]["episodes_per_2000_frames"] for s in out["per_scene"]]
+        assert out["overall"][policy]["episodes_per_2000_frames"] == pytest.approx(np.mean(values))
+    assert out["overall"]["greedy"]["episodes"] == 2 * 2  # one episode per goal, 2 goals in each of 2 scenes
+
+
 # ------------------------------------------------------------------ the exercises' checkers
 
 def test_the_branch_selection_checker_accepts_the_reference_and_rejects_plausible_mistakes():
