@@ -271,7 +271,7 @@ def test_bad_multi_scene_configs_are_refused_with_a_clear_message(change, messag
 
 def test_a_one_scene_run_keeps_its_identity_and_a_multi_scene_identity_survives_json():
     one = A3CConfig(scene="Bathroom", num_goals=2, method="invdm+mgcl", num_workers=1, envs_per_worker=4,
-                    total_frames=400, checkpoint_every=200, seed=3)
+                    total_frames=400, checkpoint_every=200, seed=3, invdm_coef=10.0)  # the weight the hash had
     ident = run_identity(one)
     assert "scenes" not in ident and "multibranch" not in ident
     assert identity_hash(ident) == "cfb580d0a68d007b"  # the hash this configuration had before several scenes
