@@ -256,17 +256,39 @@ def test_every_chapter_releases_without_its_solutions(path):
     assert len(set(ids)) == len(ids) and all(i.startswith("ex-") for i in ids)
 
 
+def _answer_before(cells, k):
+    """The last solution cell before cell ``k``."""
+    return next(c for c in reversed(cells[:k]) if classroom.is_solution(c))
+
+
+def _chapter_imports(cells) -> dict:
+    """A namespace holding what the chapter's import lines bring in (its code cells' ``import`` lines only)."""
+    namespace: dict = {}
+    lines = [line for c in cells if c.cell_type == "code" for line in c.source.splitlines()
+             if line.startswith(("import ", "from ")) and "(" not in line]
+    exec("\n".join(lines), namespace)
+    return namespace
+
+
 @pytest.mark.parametrize("path", [p for p in CHAPTERS if "check_" in p.read_text()], ids=lambda p: p.stem)
 def test_no_placeholder_passes_its_checker(path):
     """Each released ``print(check_x(fn))`` fails on the student's stub of ``fn``."""
     student = classroom.student_notebook(classroom.read_chapter(path))
     called = 0
-    for cell in student.cells:
+    for k, cell in enumerate(student.cells):
         m = _CALL.search(cell.source) if classroom.is_check(cell) else None
         if not m:
             continue
         checker, fn = m.groups()
-        stub = next(c for c in student.cells if classroom.is_solution(c) and f"def {fn}(" in c.source)
+        stub = next((c for c in student.cells if classroom.is_solution(c) and f"def {fn}(" in c.source), None)
+        if stub is None:  # a value answer: its released cell raises before the value exists
+            stub = _answer_before(student.cells, k)
+            namespace = _chapter_imports(student.cells)
+            with pytest.raises(NotImplementedError):
+                exec(stub.source, namespace)
+            assert fn not in namespace
+            called += 1
+            continue
         namespace: dict = {}
         try:
             exec(stub.source, namespace)
@@ -286,12 +308,19 @@ def test_every_function_solution_passes_its_checker(path):
 
     nb = classroom.read_chapter(path)
     called = 0
-    for cell in nb.cells:
+    for k, cell in enumerate(nb.cells):
         m = _CALL.search(cell.source) if classroom.is_check(cell) else None
         if not m:
             continue
         checker, fn = m.groups()
-        answer = next(c for c in nb.cells if classroom.is_solution(c) and f"def {fn}(" in c.source)
+        answer = next((c for c in nb.cells if classroom.is_solution(c) and f"def {fn}(" in c.source), None)
+        if answer is None:  # a value answer (e.g. a list of names), computed with the chapter's imports
+            answer = _answer_before(nb.cells, k)
+            namespace = _chapter_imports(nb.cells)
+            exec(answer.source, namespace)
+            assert isinstance(getattr(exercises, checker)(namespace[fn]), str)  # a checker raises on a wrong answer
+            called += 1
+            continue
         namespace: dict = {"np": np, "torch": torch}
         exec(answer.source, namespace)
         assert "agree" in getattr(exercises, checker)(namespace[fn])
