@@ -189,31 +189,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_eval_args(e, "--frames")
     g = sub.add_parser("fig6", parents=[debug], help="run (or continue) the Fig. 6 grid")
     g.add_argument("--out", default="results/fig6")
-    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
-    g.add_argument("--first-seed", type=non_negative_int, default=0,
-                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
     g.add_argument("--frames", type=frames_per_scene, default=None,
                    help='training frames: one number for every scene, or JSON per scene, e.g. \'{"Bathroom": 200000}\' '
                         "(default: mgvn.experiments.FIG6_FRAMES)")
     g.add_argument("--scenes", nargs="*", default=None, choices=list(FIG6_SCENES))
     g.add_argument("--goals", nargs="*", type=positive_int, default=None, help="goal counts (default 2 4)")
     g.add_argument("--methods", nargs="*", default=None, choices=list(METHODS))
-    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
-    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
-    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
-    g.add_argument("--workers", type=positive_int, default=2)
-    g.add_argument("--envs-per-worker", type=positive_int, default=8)
-    g.add_argument("--checkpoint-every", type=positive_int, default=A3CConfig().checkpoint_every,
-                   help="frames between checkpoints of every run")
-    g.add_argument("--threads", type=non_negative_int, default=0,
-                   help="torch threads per worker of every run (0: the cores given to the run / workers); "
-                        "speed only, not part of a run's identity")
-    g.add_argument("--invdm-coef", type=non_negative_float, default=None,
-                   help="weight of the InvDM (Eq. 5) for every run (default: A3CConfig's); "
-                        "a grid with another weight needs its own --out, since runs are skipped by name")
-    g.add_argument("--invdm-update", default=None, choices=["separate", "joint"],
-                   help="how the InvDM's gradient is combined with A3C's (default: A3CConfig's, separate)")
-    _add_eval_args(g, "--eval-frames")
+    _add_grid_run_args(g)
     _add_fig7_parser(sub, debug)
     h = sub.add_parser("diagnose", parents=[debug],
                        help="train one agent and trace its features' health (one JSON file)")
