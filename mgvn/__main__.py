@@ -72,22 +72,30 @@ def non_negative_float(text: str) -> float:
     return _number(text, False)
 
 
+def _json_or_none(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return None
+
+
+def _is_positive_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
+
+
 def frames_per_scene(text: str) -> int | dict[str, int]:
     """``--frames`` of fig6: one positive integer for every scene, or a JSON object scene -> positive integer."""
     from .scenes.spec import CATEGORIES
 
-    try:
-        v = json.loads(text)
-    except json.JSONDecodeError:
-        v = None
-    if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+    v = _json_or_none(text)
+    if _is_positive_int(v):
         return v
     if isinstance(v, dict) and v:
         unknown = [k for k in v if k not in CATEGORIES]
         if unknown:
             raise argparse.ArgumentTypeError(f"unknown scene(s) {unknown} in {text}; "
                                              f"scenes are {', '.join(CATEGORIES)}")
-        bad = {k: n for k, n in v.items() if isinstance(n, bool) or not isinstance(n, int) or n < 1}
+        bad = {k: n for k, n in v.items() if not _is_positive_int(n)}
         if not bad:
             return v
         raise argparse.ArgumentTypeError(f"frames must be positive integers, got {json.dumps(bad)}")
@@ -97,18 +105,15 @@ def frames_per_scene(text: str) -> int | dict[str, int]:
 
 def frames_per_scene_count(text: str) -> int | dict[int, int]:
     """``--frames`` of fig7: one positive integer for every run, or a JSON object number of scenes -> positive integer."""
-    try:
-        v = json.loads(text)
-    except json.JSONDecodeError:
-        v = None
-    if isinstance(v, int) and not isinstance(v, bool) and v > 0:
+    v = _json_or_none(text)
+    if _is_positive_int(v):
         return v
     if isinstance(v, dict) and v:
         out = {}
         for k, n in v.items():
             if not k.isdigit() or not 1 <= int(k) <= 4:
                 raise argparse.ArgumentTypeError(f"keys are numbers of scenes 1..4, got {k!r} in {text}")
-            if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            if not _is_positive_int(n):
                 raise argparse.ArgumentTypeError(f"frames must be positive integers, got {json.dumps({k: n})}")
             out[int(k)] = n
         return out

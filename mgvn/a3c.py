@@ -426,7 +426,7 @@ class Learner:
         self.transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
         self.shared_net, self.optimizer = shared_net, optimizer
         self.invdm_optimizer = invdm_optimizer  # the InvDM's own statistics (invdm_update="separate")
-        if cfg.use_invdm and cfg.invdm_update == "separate" and invdm_optimizer is None:
+        if separate_invdm(cfg) and invdm_optimizer is None:
             raise ValueError('invdm_update="separate" needs an invdm_optimizer (see make_optimizers)')
         torch.manual_seed(seed)
         self.net = MultigoalNet(branches=cfg.num_branches)

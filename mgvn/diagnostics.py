@@ -126,7 +126,7 @@ def trace_gradients(cfg, every_frames: int = 4000, scene=None, progress: bool = 
     offsets = np.cumsum([0] + [p.numel() for p in params])
     index = {id(p): k for k, p in enumerate(params)}
     trunk = torch.zeros(int(offsets[-1]), dtype=torch.bool)  # the encoder and h_a in the flat vector
-    for p in MultigoalNet.clip_groups(shared)["shared"]:
+    for p in shared.clip_groups()["shared"]:
         k = index[id(p)]
         trunk[offsets[k]:offsets[k + 1]] = True
     alone_v = torch.zeros(int(trunk.sum()))  # RMSProp statistics of A3C's own clipped trunk gradient

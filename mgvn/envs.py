@@ -174,6 +174,18 @@ class NavigationEnv(gym.Env):
         return None
 
 
+def _check_actions(actions, num_envs: int) -> np.ndarray:
+    """``actions`` as a ``(num_envs,)`` integer array of values 0, 1, 2, or a clear error."""
+    actions = np.asarray(actions)
+    if actions.dtype.kind not in "iu" or actions.shape != (num_envs,):
+        raise TypeError(f"actions must be an integer array of shape ({num_envs},) with values 0, 1, 2; "
+                        f"got {actions.dtype} of shape {actions.shape}")
+    if actions.min() < 0 or actions.max() > 2:
+        raise ValueError(f"actions must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight); "
+                         f"got values from {actions.min()} to {actions.max()}")
+    return actions
+
+
 class BatchStep(NamedTuple):
     """What :meth:`BatchedNavigation.step` returns, each ``(B,)``."""
 
@@ -235,13 +247,7 @@ class BatchedNavigation:
 
     def step(self, actions: np.ndarray) -> BatchStep:
         """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
-        actions = np.asarray(actions)
-        if actions.dtype.kind not in "iu" or actions.shape != self.state.shape:
-            raise TypeError(f"actions must be an integer array of shape ({self.num_envs},) with values 0, 1, 2; "
-                            f"got {actions.dtype} of shape {actions.shape}")
-        if actions.min() < 0 or actions.max() > 2:
-            raise ValueError(f"actions must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight); "
-                             f"got values from {actions.min()} to {actions.max()}")
+        actions = _check_actions(actions, self.num_envs)
         self.state = self._T[self.state, actions]
         self.steps += 1
         terminated = self.state == self.goal
@@ -397,13 +403,7 @@ class MultiSceneNavigation:
 
     def step(self, actions: np.ndarray) -> BatchStep:
         """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
-        actions = np.asarray(actions)
-        if actions.dtype.kind not in "iu" or actions.shape != self.state.shape:
-            raise TypeError(f"actions must be an integer array of shape ({self.num_envs},) with values 0, 1, 2; "
-                            f"got {actions.dtype} of shape {actions.shape}")
-        if actions.min() < 0 or actions.max() > 2:
-            raise ValueError(f"actions must be 0 (MoveForward), 1 (RotateLeft) or 2 (RotateRight); "
-                             f"got values from {actions.min()} to {actions.max()}")
+        actions = _check_actions(actions, self.num_envs)
         self.state = self._T[self.state, actions]
         self.steps += 1
         terminated = self.state == self.goal

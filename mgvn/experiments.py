@@ -143,6 +143,16 @@ def _std(values) -> float:
     return float(np.std(values, ddof=1)) if len(values) > 1 else float("nan")
 
 
+def _summarise_cells(groups: dict) -> dict:
+    """``cell -> [run_scores(...), ...]`` as ``cell -> {"final": (mean, std, n), "mean": (...), "oracle": mean}``."""
+    out = {}
+    for key, rows in groups.items():
+        out[key] = {m: (float(np.mean([x[m] for x in rows])), _std([x[m] for x in rows]), len(rows))
+                    for m in ("final", "mean")}
+        out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
+    return out
+
+
 def cell_scores(results: Sequence[dict]) -> dict:
     """``(scene, num_goals, method) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds.
 
@@ -152,12 +162,7 @@ def cell_scores(results: Sequence[dict]) -> dict:
     for r in results:
         c = r["config"]
         groups.setdefault((c["scene"], c["num_goals"], c["method"]), []).append(run_scores(r))
-    out = {}
-    for key, rows in groups.items():
-        out[key] = {m: (float(np.mean([x[m] for x in rows])), _std([x[m] for x in rows]), len(rows))
-                    for m in ("final", "mean")}
-        out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
-    return out
+    return _summarise_cells(groups)
 
 
 def rerun_within_spread(stored: Sequence[dict], rerun: Sequence[dict]) -> list[dict]:
@@ -400,12 +405,7 @@ def fig7_cells(results: Sequence[dict]) -> dict:
         sc, k, model = _fig7_cell(r)
         for m in (FIG7_MODELS if len(sc) == 1 else (model,)):
             groups.setdefault((sc, k, m), []).append(run_scores(r))
-    out = {}
-    for key, rows in groups.items():
-        out[key] = {m: (float(np.mean([x[m] for x in rows])), _std([x[m] for x in rows]), len(rows))
-                    for m in ("final", "mean")}
-        out[key]["oracle"] = float(np.mean([x["oracle"] for x in rows]))
-    return out
+    return _summarise_cells(groups)
 
 
 def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, smooth: int = 5,
