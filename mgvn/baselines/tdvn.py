@@ -97,10 +97,10 @@ class TdVNConfig:
     """Weight of ``sum (R - V)^2``: the code's ``0.5 * l2_loss`` is ``0.25 * sum (R - V)^2``."""
     max_grad_norm: float = 40.0
     """Clip of the whole gradient's norm (``GRAD_NORM_CLIP``)."""
-    # INTERPRETATION: Rao et al. train every method of Fig. 7 on their task, whose reward is binary
-    # (Sec. III-A), and credit TdVN's rank to its network, not its reward (Sec. V-C); Fig. 7's
-    # episodes per 2000 frames do not depend on the reward's scale. Zhu et al.'s shaped reward is
-    # one replace away: dataclasses.replace(cfg, **SHAPED_REWARD).
+    # INTERPRETATION: Fig. 7 read as every method on the paper's task, whose reward is binary
+    # (Sec. III-A): Sec. V-C explains its slow learners by their "sparse and binary rewards" and
+    # credits TdVN's rank to its network, not its reward; episodes per 2000 frames do not depend
+    # on the reward's scale. Zhu et al.'s shaped reward: dataclasses.replace(cfg, **SHAPED_REWARD).
     # (book: How we read the paper, read-tdvn-reward)
     goal_reward: float = 1.0
     """Reward of the step that reaches the goal."""
