@@ -30,7 +30,8 @@ def test_default_sizes_follow_the_code():
     assert net.scene_fc.weight.shape == (4, 512, 512)
     assert net.policy.weight.shape == (4, 512, 3) and net.value.weight.shape == (4, 512, 1)
     bound = 1 / (4 * 1280) ** 0.5  # the code's uniform +-1/sqrt(fan in)
-    assert float(net.siamese.weight.detach().abs().max()) <= bound and float(net.siamese.bias.detach().abs().max()) <= bound
+    with torch.no_grad():
+        assert float(net.siamese.weight.abs().max()) <= bound and float(net.siamese.bias.abs().max()) <= bound
 
 
 def test_state_and_goal_share_the_siamese_layer():
@@ -75,7 +76,8 @@ def test_history_rows_on_an_episode_with_a_reset():
     # env 0: an episode 10 -> 11 -> 11 (blocked) -> 12, then a new one from 30 -> 31
     # env 1: carried over from the previous rollout, never reset
     states = torch.tensor([[10, 5], [11, 6], [11, 7], [12, 8], [30, 9], [31, 4]])
-    starts = torch.tensor([[True, False], [False, False], [False, False], [False, False], [True, False], [False, False]])
+    starts = torch.zeros(6, 2, dtype=torch.bool)
+    starts[0, 0] = starts[4, 0] = True
     prev = torch.tensor([[0, 0, 0, 0], [1, 2, 3, 4]])
     rows = history_rows(states, starts, prev)
     assert rows.shape == (6, 2, 4)

@@ -11,23 +11,25 @@ transitions the agent has not learned yet, shrinking as they become familiar.
 Pathak et al. give the settings in their code (``noreward-rl``: ``src/constants.py``,
 ``src/model.py``, ``src/a3c.py``); Rao et al. give none for their ICM baseline.
 
-=====================================  ====================================  =====================================
-setting                                value                                 source
-=====================================  ====================================  =====================================
-intrinsic scale eta (Eq. 6)            0.01                                  ``PREDICTION_BETA``
-forward-loss weight beta (Eq. 7)       0.2 (inverse 0.8)                     ``FORWARD_LOSS_WT``; paper Sec. 3
-ICM loss against the policy loss       x 10 (lambda = 0.1 in Eq. 7)          ``PREDICTION_LR_SCALE``
-encoder phi                            4 x (conv 3x3 stride 2, 32 maps, ELU)  ``universeHead``
-input                                  42x42 grey, in [0, 1] -> phi: 288     ``_process_frame42``, env wrappers
-inverse model g                        FC 256 ReLU on (phi_t, phi_t+1), FC 3  ``StateActionPredictor``
-forward model f                        FC 256 ReLU on (phi_t, one-hot a), FC  ``StateActionPredictor``
-                                       288
-forward loss, bonus                    0.5 x squared error summed over phi    ``forwardloss`` (x 288 = the sum)
-optimizer of the ICM                   Adam, lr 1e-4, its gradient clipped   ``LEARNING_RATE``, ``GRAD_NORM_CLIP``
-                                       to norm 40 on its own
-reward                                 r_ext + r_int, clipped to [-1, 1]     ``process_rollout``, ``REWARD_CLIP``
-rollout, entropy (the policy's A3C)    20 steps, 0.01                        ``ROLLOUT_MAXLEN``, ``ENTROPY_BETA``
-=====================================  ====================================  =====================================
+================================  =====================================  ==============================
+setting                           value                                  source (Pathak et al.'s code)
+================================  =====================================  ==============================
+intrinsic scale eta (Eq. 6)       0.01                                   ``PREDICTION_BETA``
+forward-loss weight beta (Eq. 7)  0.2 (inverse: 0.8)                     ``FORWARD_LOSS_WT``
+ICM loss against the policy's     x 10 (lambda = 0.1 in Eq. 7)           ``PREDICTION_LR_SCALE``
+encoder phi                       4 x (conv 3x3 stride 2, 32 maps, ELU)  ``universeHead``
+input                             42x42 grey in [0, 1] -> phi: 288       ``_process_frame42``, wrappers
+inverse model g                   FC 256 ReLU on (phi_t, phi_t+1), FC 3  ``StateActionPredictor``
+forward model f                   FC 256 ReLU on (phi_t, one-hot a),     ``StateActionPredictor``
+                                  FC 288
+forward loss, bonus               0.5 x squared error, summed over phi   ``forwardloss`` (mean x 288)
+ICM's optimizer                   Adam, lr 1e-4; its gradient clipped    ``LEARNING_RATE``,
+                                  to norm 40 on its own                  ``GRAD_NORM_CLIP``
+reward                            r_ext + r_int, clipped to [-1, 1]      ``process_rollout``,
+                                                                         ``REWARD_CLIP``
+policy's rollout, entropy         20 steps (here: t_max 5), 0.01         ``ROLLOUT_MAXLEN``,
+                                                                         ``ENTROPY_BETA``
+================================  =====================================  ==============================
 
 **How the loss weight acts.** Pathak et al.'s Eq. 7 minimises
 ``-lambda E[sum r] + (1 - beta) L_I + beta L_F``, lambda = 0.1. The code implements
@@ -35,7 +37,7 @@ lambda by multiplying the ICM loss by ``PREDICTION_LR_SCALE = 10`` instead (its 
 "scale lr of predictor"). The ICM and the policy share no parameter, each gradient is
 clipped on its own and one Adam steps both; Adam divides each parameter's step by its own
 gradient scale, so the factor 10 does not make the ICM learn 10 times faster: what it
-changes is how often the ICM's gradient reaches the clip at 40. :attr:`ICMConfig.icm_coef`
+changes is how often the ICM's gradient reaches the clip at 40. ``ICMConfig.icm_coef``
 keeps it, so the trainer can reproduce that.
 
 **How the trainer will use it** (a rollout of ``t_max`` steps of every environment;
@@ -48,8 +50,9 @@ steps), so that ICM differs from the A3C baseline of Fig. 7 by the bonus alone.
    obs[reached[t]])`` is a true transition at every step, the one that reached the goal
    included.
 2. ``r_int = intrinsic_reward(icm, obs[states], obs[reached], actions, cfg.eta)``:
-   computed without gradient, with the ICM as it was while acting (the weights change
-   only in the update, so computing it once per rollout equals computing it per step).
+   computed without gradient on the ``T * B`` transitions flattened, then viewed as
+   ``(T, B)``, with the ICM as it was while acting (the weights change only in the
+   update, so computing it once per rollout equals computing it per step).
 3. ``rewards = combined_reward(rollout.rewards, r_int, cfg.reward_clip)``; the n-step
    returns and the A3C loss (Eq. 1-4 of Rao et al.) are computed from these as usual.
 4. ``inverse_loss, forward_loss = icm_losses(icm, obs[states], obs[reached], actions)`` on
@@ -57,8 +60,10 @@ steps), so that ICM differs from the A3C baseline of Fig. 7 by the bonus alone.
    cfg)``.
 5. The A3C loss trains only the policy network, ``loss_icm`` only the ICM (disjoint
    parameters: the bonus carries no gradient into the policy, the actions none into the
-   ICM). Each gradient is clipped on its own (``cfg.max_grad_norm``) and stepped; the ICM
-   with its own optimizer (``cfg.lr``).
+   ICM). Each gradient is clipped on its own (the ICM's at ``cfg.max_grad_norm``) and
+   stepped; the ICM with its own optimizer: Adam at ``cfg.lr`` in the code, or the
+   trainer's RMSProp with statistics of its own, which also divides each parameter's step
+   by its gradient scale.
 """
 
 from __future__ import annotations
@@ -96,8 +101,8 @@ class ICMConfig:
     """Let the forward loss train the encoder, as the code does (no gradient stopped). False
     stops it there, so only the inverse loss shapes ``phi`` (module docstring of :class:`ICM`)."""
     reward_clip: float | None = 1.0
-    """Clip ``r_ext + r_int`` to ``[-reward_clip, reward_clip]`` (``REWARD_CLIP``, applied by the
-    code with its environment wrappers, as in every published run); ``None``: no clip."""
+    """Clip ``r_ext + r_int`` to ``[-reward_clip, reward_clip]`` (``REWARD_CLIP``; the code clips
+    when its environment wrappers are on, as in its ``--default`` runs); ``None``: no clip."""
     lr: float = 1e-4
     """Learning rate of the ICM's Adam (``LEARNING_RATE``)."""
     max_grad_norm: float = 40.0
@@ -188,7 +193,8 @@ class ICM(nn.Module):
         return self.inverse(torch.cat([phi_t, phi_tp1], dim=-1))
 
     def predict_next(self, phi_t: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """``f``: the predicted ``phi_{t+1}``, ``(B, feature_dim)``, from ``phi_t`` and ``actions: (B,) long`` (Eq. 4)."""
+        """``f``: the predicted ``phi_{t+1}``, ``(B, feature_dim)``, from ``phi_t`` and ``actions: (B,) long``
+        (Eq. 4). The action goes in one-hot, as a constant: no gradient reaches the policy through it."""
         a = F.one_hot(actions, self.num_actions).to(phi_t.dtype)
         return self.forward_model(torch.cat([phi_t, a], dim=-1))
 

@@ -7,28 +7,29 @@ owns a further layer and its policy and value heads. Rao et al. describe it in a
 (Sec. V-C) and set nothing; the settings are those of Zhu et al.'s code
 (``icra2017-visual-navigation``: ``network.py``, ``scene_loader.py``, ``constants.py``).
 
-=====================================  ===================================  ========================================
-setting                                value                                source
-=====================================  ===================================  ========================================
-input features                         1280-D per view (EfficientNet-Lite0) Zhu et al.: ResNet-50, 2048-D (deviation)
-history                                4 views, oldest first; at an         ``HISTORY_LENGTH``, ``scene_loader.py``
-                                       episode start the first view x 4
-target                                 the goal view's features x 4         ``scene_loader.py`` (``_tiled_state``)
-siamese layer (shared)                 FC 4 x 1280 -> 512, ReLU              ``network.py`` (8192 -> 512)
-fusion layer (shared)                  FC 1024 -> 512, ReLU                  ``network.py``
-scene-specific layer                   FC 512 -> 512, ReLU, one per scene    ``network.py``
-policy, value (per scene)              FC 512 -> 3 (softmax), FC 512 -> 1   ``network.py`` (4 actions; deviation)
-initialisation                         uniform +-1/sqrt(fan in), weights     ``network.py``; PyTorch's default
-                                       and biases                           for ``nn.Linear`` is the same
-A3C                                    t_max 5, gamma 0.99, 20 threads      ``constants.py``
-loss                                   summed over a rollout's steps;       ``network.py``
-                                       value weight 0.25, entropy 0.01      (``0.5 * l2_loss``, ``ENTROPY_BETA``)
-optimizer                              RMSProp alpha 0.99, eps 0.1 inside   ``constants.py`` (TensorFlow RMSProp)
-                                       the root; lr 7e-4; clip norm 40
-reward                                 binary: 1 at the goal, else 0        Rao et al. Sec. III-A (interpretation);
-                                                                            Zhu et al.: +10, -0.01 a step, -0.1
-                                                                            for a blocked move (``SHAPED_REWARD``)
-=====================================  ===================================  ========================================
+=========================  ======================================  ============================
+setting                    value                                   source (Zhu et al.'s code)
+=========================  ======================================  ============================
+input features             1280 per view (EfficientNet-Lite0)      ResNet-50, 2048 (deviation)
+history                    4 views, oldest first; at an episode    ``HISTORY_LENGTH``,
+                           start the first view 4 times            ``scene_loader.py``
+target                     the goal view's features 4 times        ``_tiled_state``
+siamese layer (shared)     FC 4 x 1280 -> 512, ReLU                ``network.py`` (8192 -> 512)
+fusion layer (shared)      FC 1024 -> 512, ReLU                    ``network.py``
+scene-specific layer       FC 512 -> 512, ReLU, one per scene      ``network.py``
+policy, value (per scene)  FC 512 -> 3 (softmax), FC 512 -> 1      ``network.py`` (4 actions:
+                                                                   deviation)
+initialisation             uniform in +-1/sqrt(fan in), weights    ``network.py``
+                           and biases (PyTorch's default)
+A3C                        t_max 5, gamma 0.99, 20 threads         ``constants.py``
+loss                       summed over a rollout's steps; value    ``network.py``
+                           weight 0.25, entropy 0.01               (``0.5 * l2_loss``)
+optimizer                  RMSProp alpha 0.99, eps 0.1 inside the  ``constants.py``
+                           root, lr 7e-4; clip norm 40             (TensorFlow's RMSProp)
+reward                     binary: 1 at the goal, else 0           Rao et al. Sec. III-A
+                                                                   (interpretation); the code:
+                                                                   ``SHAPED_REWARD``
+=========================  ======================================  ============================
 
 **How the trainer will use it.** TdVN is a learner of its own (no LSTM, no images):
 one features table per scene, ``(N, D) float32`` (concatenated with global state ids
