@@ -37,9 +37,10 @@ for several scenes); per rollout, :func:`history_rows` turns the states visited 
 rows of that table, ``table[rows]: (T, B, 4, D)``; the goal's row ``table[goal]:
 (G, D)`` is tiled by :meth:`TdVNNet.forward`. Rewards come from :func:`tdvn_reward`, the
 returns and losses from :func:`mgvn.a3c.n_step_returns` and :func:`mgvn.a3c.a3c_losses`
-(``loss = policy_loss + value_coef * value_loss - ent_coef * entropy``, *not* divided by
-the number of samples: with RMSProp's epsilon 0.1 the step depends on the loss's scale),
-then one clip of the whole gradient and the RMSProp step
+(``loss = policy_loss + value_coef * value_loss - ent_coef * entropy``, summed over a
+rollout's steps as in the code and divided by the ``B`` environments only, each standing
+for one of the code's threads: with RMSProp's epsilon 0.1 the step depends on the loss's
+scale), then one clip of the whole gradient and the RMSProp step
 (:class:`mgvn.a3c.SharedRMSprop` with ``eps_inside_sqrt=True``).
 """
 
