@@ -1,0 +1,165 @@
+"""The scene-generalisation network of Fig. 3 (Sec. IV-A), over precomputed features.
+
+The inputs are frozen features (:func:`mgvn.features.scene_features`): ``f_s``
+of the current view, ``f_g`` of the goal view, ``D`` each (2048 in the paper,
+1280 for EfficientNet-Lite0).
+
+======================  ==========================================================  ===================
+name                    layer                                                       output
+======================  ==========================================================  ===================
+``lstm``, ``fc_1``      LSTM 256 on ``f_s``, FC 128 (ReLU)                           vector 1: 128
+``pair``                FC 512, FC 256 (ReLU) on ``concat(f_s, f_g)``                vector 2: 256
+``loop`` (optional)     :class:`~.loop_closure.LoopClosureHead` on ``f_s``,         ``h_b``: 64, 4 logits
+                        ``a_{t-1}`` (Eq. 6)
+``matcher`` (optional)  :class:`~.matching.MatchingHead` on ``pair(f_a, f_b)``      3 logits
+                        (Eq. 7)
+``action_predictor``    FC 64 (ReLU), FC 3 on ``pair(f_{t-1}, f_t)``: the InvDM     3 logits
+(optional)              head (Sec. III-C, Eq. 5)
+``policy``, ``value``   linear on ``concat(vector 1, vector 2[, h_b])``              3 logits, 1
+======================  ==========================================================  ===================
+
+The five models of Fig. 8 are :data:`VARIANTS`; build one with :func:`build_variant`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..nets import NUM_ACTIONS
+from .loop_closure import LoopClosureHead
+from .matching import MatchingHead
+
+__all__ = ["GeneralisationNet", "RecurrentState", "VARIANTS", "build_variant"]
+
+# The models of Fig. 8 (Sec. V-D): which auxiliary heads each has.
+VARIANTS = {
+    "a3c": dict(invdm=False, loop=False, matching=False),
+    "a3c+invdm": dict(invdm=True, loop=False, matching=False),
+    "a3c+loop": dict(invdm=False, loop=True, matching=False),
+    "a3c+mapper": dict(invdm=False, loop=False, matching=True),
+    "a3c+loop+mapper": dict(invdm=False, loop=True, matching=True),
+}
+
+
+class RecurrentState(NamedTuple):
+    """The policy LSTM's ``(h_s, c_s)`` and, with the loop head, its own ``(h_b, c_b)``; each ``(B, 256)``."""
+
+    h_s: torch.Tensor
+    c_s: torch.Tensor
+    h_b: torch.Tensor | None = None
+    c_b: torch.Tensor | None = None
+
+
+def _keep(x: torch.Tensor | None, reset: torch.Tensor | None):
+    return x if x is None or reset is None else x * (~reset).float().unsqueeze(-1)
+
+
+class GeneralisationNet(nn.Module):
+    """Fig. 3 over features ``f_s, f_g: (B, D)``; heads switched on by ``invdm``, ``loop``, ``matching``.
+
+    :meth:`step` acts (one step for ``B`` environments); :meth:`unroll` runs a rollout
+    ``(T, B)`` for the update. The auxiliary outputs are :meth:`step`'s loop logits (Eq. 6),
+    :meth:`matching_logits` (Eq. 7) and :meth:`invdm_logits` (Eq. 5).
+    """
+
+    def __init__(self, feature_dim: int = 1280, hidden: int = 256, invdm: bool = False, loop: bool = False,
+                 matching: bool = False):
+        super().__init__()
+        self.feature_dim, self.hidden = feature_dim, hidden
+        self.lstm = nn.LSTMCell(feature_dim, hidden)
+        self.fc_1 = nn.Linear(hidden, 128)
+        self.pair_fc1 = nn.Linear(2 * feature_dim, 512)
+        self.pair_fc2 = nn.Linear(512, 256)
+        # INTERPRETATION (Sec. IV-A, IV-C): the matching module's FC 512 and FC 256 on concat(f_a, f_b) are
+        # the very layers that give vector 2 from concat(f_s, f_g), as Fig. 2's InvDM shares h_a (mgvn's
+        # reading, read-invdm-wiring): over frozen features a separate matching network could not change
+        # the policy at all. The InvDM head of A3C+InvDM sits on the same layers
+        # (book: How we read the paper, read-matching-wiring).
+        self.loop = LoopClosureHead(feature_dim, hidden) if loop else None
+        self.matcher = MatchingHead(256) if matching else None
+        self.action_predictor = (nn.Sequential(nn.Linear(256, 64), nn.ReLU(), nn.Linear(64, NUM_ACTIONS))
+                                 if invdm else None)
+        head_in = 128 + 256 + (64 if loop else 0)
+        self.policy = nn.Linear(head_in, NUM_ACTIONS)
+        self.value = nn.Linear(head_in, 1)
+
+    @property
+    def variant(self) -> str:
+        flags = dict(invdm=self.action_predictor is not None, loop=self.loop is not None,
+                     matching=self.matcher is not None)
+        return next((k for k, v in VARIANTS.items() if v == flags), "custom")
+
+    def initial_state(self, batch: int) -> RecurrentState:
+        z = torch.zeros(batch, self.hidden)
+        if self.loop is None:
+            return RecurrentState(z, z.clone())
+        return RecurrentState(z, z.clone(), z.clone(), z.clone())
+
+    def pair(self, f_a: torch.Tensor, f_b: torch.Tensor) -> torch.Tensor:
+        """``(..., D), (..., D) -> (..., 256)``: FC 512, FC 256 (ReLU) on ``concat(f_a, f_b)``; vector 2 for ``(f_s, f_g)``."""
+        return F.relu(self.pair_fc2(F.relu(self.pair_fc1(torch.cat([f_a, f_b], dim=-1)))))
+
+    def step(self, f_s: torch.Tensor, f_g: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
+             reset: torch.Tensor | None = None):
+        """One step for ``B`` environments.
+
+        ``f_s, f_g: (B, D)``; ``prev_action: (B,) long``, ``-1`` where none (needed with the loop
+        head, else ignored); ``reset: (B,) bool`` zeroes the recurrent state where an episode begins.
+        Returns ``logits (B, 3)``, ``value (B,)``, ``loop_logits (B, 4)`` or ``None``, new state.
+        """
+        h_s, c_s = self.lstm(f_s, (_keep(state.h_s, reset), _keep(state.c_s, reset)))
+        parts = [F.relu(self.fc_1(h_s)), self.pair(f_s, f_g)]
+        loop_logits, h_b, c_b = None, None, None
+        if self.loop is not None:
+            if prev_action is None:
+                raise ValueError("the loop head needs prev_action (B,) long, -1 where there is none")
+            if reset is not None:
+                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            loop_logits, hb_out, (h_b, c_b) = self.loop(f_s, prev_action, (_keep(state.h_b, reset),
+                                                                           _keep(state.c_b, reset)))
+            parts.append(hb_out)  # Sec. IV-B: "the intermediate output will also participate"
+        z = torch.cat(parts, dim=-1)
+        return self.policy(z), self.value(z).squeeze(-1), loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+
+    def forward(self, f_s, f_g, prev_action, state, reset=None):
+        return self.step(f_s, f_g, prev_action, state, reset)
+
+    def unroll(self, f_s: torch.Tensor, f_g: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
+               reset: torch.Tensor | None = None):
+        """:meth:`step` over a rollout: ``f_s, f_g: (T, B, D)``, ``prev_action, reset: (T, B)``.
+
+        Returns ``logits (T, B, 3)``, ``value (T, B)``, ``loop_logits (T, B, 4)`` or ``None``, final state.
+        """
+        logits, values, loops = [], [], []
+        for t in range(f_s.shape[0]):
+            lg, v, lp, state = self.step(f_s[t], f_g[t], None if prev_action is None else prev_action[t], state,
+                                         None if reset is None else reset[t])
+            logits.append(lg), values.append(v), loops.append(lp)
+        loop_logits = None if self.loop is None else torch.stack(loops)
+        return torch.stack(logits), torch.stack(values), loop_logits, state
+
+    def matching_logits(self, f_a: torch.Tensor, f_b: torch.Tensor) -> torch.Tensor:
+        """State-target matching (Sec. IV-C, Eq. 7): ``(n, D), (n, D) -> (n, 3)`` logits of the step-distance class."""
+        if self.matcher is None:
+            raise ValueError(f"this network ({self.variant}) has no matching head (matching=True)")
+        return self.matcher(self.pair(f_a, f_b))
+
+    def invdm_logits(self, f_prev: torch.Tensor, f_next: torch.Tensor) -> torch.Tensor:
+        """InvDM (Sec. III-C, Eq. 5): ``(..., D), (..., D) -> (..., 3)`` logits of ``a_{t-1}`` from ``(x_{t-1}, x_t)``.
+
+        Pairs come from :func:`mgvn.invdm.invdm_batch` and the loss from :func:`mgvn.invdm.invdm_loss`.
+        """
+        if self.action_predictor is None:
+            raise ValueError(f"this network ({self.variant}) has no InvDM head (invdm=True)")
+        return self.action_predictor(self.pair(f_prev, f_next))
+
+
+def build_variant(name: str, feature_dim: int = 1280, hidden: int = 256) -> GeneralisationNet:
+    """One of the five models of Fig. 8 by name (a key of :data:`VARIANTS`)."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown variant {name!r}; choose one of {', '.join(VARIANTS)}")
+    return GeneralisationNet(feature_dim, hidden, **VARIANTS[name])
