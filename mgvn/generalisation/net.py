@@ -66,9 +66,13 @@ class GeneralisationNet(nn.Module):
     :meth:`matching_logits` (Eq. 7) and :meth:`invdm_logits` (Eq. 5).
     """
 
+    INITS = ("orthogonal", "pytorch")
+
     def __init__(self, feature_dim: int = 1280, hidden: int = 256, invdm: bool = False, loop: bool = False,
-                 matching: bool = False):
+                 matching: bool = False, init: str = "orthogonal"):
         super().__init__()
+        if init not in self.INITS:
+            raise ValueError(f"unknown init {init!r} (choose one of {', '.join(self.INITS)})")
         self.feature_dim, self.hidden = feature_dim, hidden
         self.lstm = nn.LSTMCell(feature_dim, hidden)
         self.fc_1 = nn.Linear(hidden, 128)
@@ -86,6 +90,31 @@ class GeneralisationNet(nn.Module):
         head_in = 128 + 256 + (64 if loop else 0)
         self.policy = nn.Linear(head_in, NUM_ACTIONS)
         self.value = nn.Linear(head_in, 1)
+        if init == "orthogonal":  # "pytorch" keeps each layer's own default initialisation
+            self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Orthogonal weights, zero biases: gain sqrt(2) for ReLU layers, 0.01 policy, 1 value and classifiers.
+
+        The LSTMs keep PyTorch's initialisation.
+        """
+        # INTERPRETATION (Sec. IV-A): the paper states no initialisation; this is the one MultigoalNet
+        # uses, with which A3C took off where PyTorch's default did not (book: How we read the paper, read-init)
+        relu = [self.fc_1, self.pair_fc1, self.pair_fc2]
+        linear = [self.policy, self.value]
+        if self.loop is not None:
+            relu += [self.loop.fc1, self.loop.fc2]
+            linear.append(self.loop.out)
+        if self.matcher is not None:
+            relu.append(self.matcher.fc)
+            linear.append(self.matcher.out)
+        if self.action_predictor is not None:
+            relu.append(self.action_predictor[0])
+            linear.append(self.action_predictor[2])
+        gains = {**{m: 2 ** 0.5 for m in relu}, **{m: 1.0 for m in linear}, self.policy: 0.01}
+        for layer, gain in gains.items():
+            nn.init.orthogonal_(layer.weight, gain)
+            nn.init.zeros_(layer.bias)
 
     @property
     def variant(self) -> str:
@@ -158,8 +187,8 @@ class GeneralisationNet(nn.Module):
         return self.action_predictor(self.pair(f_prev, f_next))
 
 
-def build_variant(name: str, feature_dim: int = 1280, hidden: int = 256) -> GeneralisationNet:
+def build_variant(name: str, feature_dim: int = 1280, hidden: int = 256, init: str = "orthogonal") -> GeneralisationNet:
     """One of the five models of Fig. 8 by name (a key of :data:`VARIANTS`)."""
     if name not in VARIANTS:
         raise ValueError(f"unknown variant {name!r}; choose one of {', '.join(VARIANTS)}")
-    return GeneralisationNet(feature_dim, hidden, **VARIANTS[name])
+    return GeneralisationNet(feature_dim, hidden, init=init, **VARIANTS[name])
