@@ -208,8 +208,9 @@ def test_initialisation():
     w = net.pair_fc2.weight.detach()
     assert torch.allclose(w @ w.T, 2.0 * torch.eye(256), atol=1e-4)  # orthogonal rows, gain sqrt(2)
     assert float(net.policy.weight.detach().abs().max()) < 0.02 and float(net.value.bias.detach().abs().sum()) == 0
-    logits, _, _, _ = net.step(torch.randn(4, D), torch.randn(4, D), torch.zeros(4, dtype=torch.long),
-                               net.initial_state(4))
+    with torch.no_grad():
+        logits, _, _, _ = net.step(torch.randn(4, D), torch.randn(4, D), torch.zeros(4, dtype=torch.long),
+                                   net.initial_state(4))
     assert float((logits.softmax(-1) - 1 / 3).abs().max()) < 0.05  # a near-uniform first policy
     assert build_variant("a3c", feature_dim=D, init="pytorch").pair_fc1.bias.detach().abs().sum() > 0
     with pytest.raises(ValueError, match="unknown init"):
