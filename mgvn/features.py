@@ -150,7 +150,11 @@ class ResNet50(nn.Module):
 
 
 def _read_state_dict(path: Path) -> dict:
-    sd = torch.load(path, map_location="cpu", weights_only=True)
+    try:
+        sd = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated file, or a pickle of more than tensors (refused by weights_only)
+        raise ValueError(f"{path}: cannot be read as a state dict of tensors ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else ''})") from e
     if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
         sd = sd["state_dict"]
     if not isinstance(sd, dict):
@@ -183,7 +187,11 @@ def build_backbone(backbone: str = "efficientnet-lite0", weights_path=None) -> C
     _backbone(backbone)
     sd = _read_state_dict(_weights_file(backbone, weights_path))
     if backbone == "efficientnet-lite0":
-        from efficientnet_lite_pytorch import EfficientNet
+        try:
+            from efficientnet_lite_pytorch import EfficientNet
+        except ImportError as e:
+            raise ImportError("backbone 'efficientnet-lite0' needs the package efficientnet-lite-pytorch "
+                              "(pip install -r requirements.txt)") from e
 
         net = EfficientNet.from_name("efficientnet-lite0")
         net.load_state_dict(sd)

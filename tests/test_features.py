@@ -111,5 +111,9 @@ def test_bad_arguments_raise(four, tmp_path):
     torch.save({"conv1.weight": torch.zeros(1)}, bad)
     with pytest.raises(ValueError, match="not a torchvision ResNet-50 state dict"):
         scene_features(four, "resnet50", bad, cache_dir=tmp_path)
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="cannot be read as a state dict"):
+        scene_features(four, "resnet50", junk, cache_dir=tmp_path)
     with pytest.raises(TypeError, match="SceneGraph"):
         scene_features(np.zeros((2, 84, 84, 3), np.uint8))
