@@ -50,7 +50,7 @@ from torch import nn
 from .scenes.graph import SceneGraph
 from .scenes.graph import cache_dir as _scenes_cache_dir
 
-__all__ = ["BACKBONES", "FEATURES_VERSION", "scene_features", "features_path", "build_backbone", "preprocess",
+__all__ = ["BACKBONES", "FEATURES_VERSION", "scene_features", "features_path", "build_backbone", "preprocess", "probe_pose",
            "ResNet50"]
 
 # Part of every cache key: bump it when the preprocessing or the pooling changes.
@@ -301,3 +301,37 @@ def scene_features(scene: SceneGraph, backbone: str = "efficientnet-lite0", weig
     feats.setflags(write=False)
     _MEMO[key] = feats
     return feats
+
+
+# ---------------------------------------------------------------------------------- a sanity check
+
+def probe_pose(feats: np.ndarray, scene: SceneGraph, seed: int = 0) -> dict[str, float]:
+    """How well a linear read-out of ``feats: (N, D)`` recovers each state's pose, on states it never saw.
+
+    Ridge regression (standardised features) onto ``(x, y, cos h, sin h)``, fitted on a random
+    half of the states, its strength chosen on a quarter, scored on the last quarter:
+    ``position_r2`` (mean R^2 of x and y) and ``heading_accuracy`` (chance 0.25).
+    """
+    N = len(feats)
+    Z = (feats - feats.mean(0)) / (feats.std(0) + 1e-6)
+    h = scene.headings[:N]
+    Y = np.column_stack([scene.poses[:N, :2], np.cos(h * np.pi / 2), np.sin(h * np.pi / 2)])
+    perm = np.random.default_rng(seed).permutation(N)
+    tr, va, te = perm[:N // 2], perm[N // 2:3 * N // 4], perm[3 * N // 4:]
+
+    def fit(lam, fit_on, predict):  # the dual form: an n x n system however large D is
+        mu = Y[fit_on].mean(0)
+        alpha = np.linalg.solve(Z[fit_on] @ Z[fit_on].T + lam * np.eye(len(fit_on)), Y[fit_on] - mu)
+        return mu + Z[predict] @ Z[fit_on].T @ alpha
+
+    def r2(P, idx):
+        return float(np.mean(1 - ((P[:, :2] - Y[idx, :2]) ** 2).sum(0) / ((Y[idx, :2] - Y[idx, :2].mean(0)) ** 2).sum(0)))
+
+    def heading_acc(P, idx):
+        return float(np.mean(np.round(np.arctan2(P[:, 3], P[:, 2]) / (np.pi / 2)) % 4 == h[idx]))
+
+    lams = 10.0 ** np.arange(-1, 7)
+    lam_p = max(lams, key=lambda lam: r2(fit(lam, tr, va), va))
+    lam_h = max(lams, key=lambda lam: heading_acc(fit(lam, tr, va), va))
+    trva = np.concatenate([tr, va])
+    return {"position_r2": r2(fit(lam_p, trva, te), te), "heading_accuracy": heading_acc(fit(lam_h, trva, te), te)}

@@ -117,3 +117,13 @@ def test_bad_arguments_raise(four, tmp_path):
         scene_features(four, "resnet50", junk, cache_dir=tmp_path)
     with pytest.raises(TypeError, match="SceneGraph"):
         scene_features(np.zeros((2, 84, 84, 3), np.uint8))
+
+
+def test_pretrained_features_know_the_pose_and_pixels_do_not(bathroom):
+    # a linear read-out on states it never saw (measured: position R^2 0.47, heading 0.84; pixels -0.02, 0.56).
+    # 180 views through EfficientNet-Lite0: about 10 s once per machine, then the disk cache.
+    f = scene_features(bathroom)
+    pre = features.probe_pose(f, bathroom)
+    pix = features.probe_pose(bathroom.observations.reshape(bathroom.num_states, -1).astype(np.float32), bathroom)
+    assert pre["heading_accuracy"] > 0.7 and pre["position_r2"] > 0.3
+    assert pix["position_r2"] < 0.1 and pre["heading_accuracy"] > pix["heading_accuracy"] + 0.15
