@@ -119,8 +119,9 @@ def test_bad_arguments_raise(four, tmp_path):
         scene_features(np.zeros((2, 84, 84, 3), np.uint8))
 
 
-def test_pretrained_features_know_the_pose_and_pixels_do_not(bathroom):
-    # a linear read-out on states it never saw (measured: position R^2 0.47, heading 0.84; pixels -0.02, 0.56).
+def test_pretrained_features_read_out_the_pose_better_than_pixels(bathroom):
+    # a linear read-out on states it never saw, Bathroom (measured: position R^2 0.47, heading 0.84; pixels -0.02,
+    # 0.56). In the Bedroom pixels do better (0.37, 0.83), the features still more (0.69, 0.90).
     # 180 views through EfficientNet-Lite0: about 10 s once per machine, then the disk cache.
     f = scene_features(bathroom)
     pre = features.probe_pose(f, bathroom)
