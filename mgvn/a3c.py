@@ -3,7 +3,8 @@
 Reading order: config, returns and losses (Eq. 1-5), the shared optimizer, one
 actor-learner (rollout, then update), the two ways to run learners
 (synchronous in-process, or asynchronous processes with Hogwild updates), and
-the greedy policy for evaluation.
+checkpoints. Checkpoints, the curve, the result and the progress bar come from
+:mod:`mgvn.runs`; the trained network's policy is :class:`mgvn.evaluation.NetworkPolicy`.
 
 Implementation details, each marked in the code:
 
@@ -44,11 +45,9 @@ import functools
 import json
 import math
 import os
-import platform
 import queue as queue_mod
 import time
 import traceback
-import warnings
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -62,7 +61,10 @@ from .flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_
 from .invdm import invdm_batch, invdm_loss
 from .mgcl import relabel_for_goals
 from .nets import Encoder, MultigoalNet
+from .evaluation import NetworkPolicy, sample_rows  # noqa: F401  (re-exported: chapters import them from here)
 from .resources import check_memory, training_bytes
+from .runs import (Progress, TrainResult, config_changes, load_checkpoint, observation_tensor,  # noqa: F401
+                   record_episodes, save_checkpoint, threads_for)
 from .scenes.graph import SceneGraph, load_scene
 from .scenes.spec import CATEGORIES
 
@@ -323,17 +325,6 @@ class SharedRMSprop:
 
 
 # ------------------------------------------------------------------ one actor-learner
-
-def observation_tensor(scene: SceneGraph) -> torch.Tensor:
-    """``(N, 84, 84, 3) uint8`` view of the scene's observation table, without a copy.
-
-    The table is read-only; torch warns about wrapping read-only arrays, and
-    nothing here ever writes to it.
-    """
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        return torch.from_numpy(np.ascontiguousarray(scene.observations))
-
 
 def _scene_tables(scene: SceneGraph | SceneSet) -> dict:
     """What a learner needs of a scene besides the observations (small, picklable)."""
@@ -685,71 +676,8 @@ def separate_invdm(cfg: A3CConfig) -> bool:
 
 # ------------------------------------------------------------------ running learners
 
-@dataclasses.dataclass
-class TrainResult:
-    """A finished (or resumed-and-finished) run."""
-
-    config: A3CConfig
-    net: MultigoalNet
-    goals: np.ndarray
-    curve: np.ndarray  # (n,) episodes finished in each 2000-frame window
-    frames: int
-    wall_time: float  # seconds of training, summed over every sitting of a resumed run
-    stats: dict
-    scene_set: SceneSet | None = None  # the scenes of a run with several (goals are global ids of it), else None
-    scene_curves: np.ndarray | None = None  # (S, n): episodes of each scene's environments per 2000-frame window
-
-    @property
-    def goals_per_scene(self) -> dict[str, list[int]]:
-        """``scene name -> its goals`` as local state ids (one entry for a one-scene run)."""
-        if self.scene_set is None:
-            return {self.config.scene: self.goals.tolist()}
-        where, local = self.scene_set.local_ids(self.goals)
-        return {name: local[where == k].tolist() for k, name in enumerate(self.scene_set.names)}
-
-    @property
-    def curve_frames(self) -> np.ndarray:
-        return np.arange(1, len(self.curve) + 1) * 2000
-
-
-class _Progress:
-    """Frames, frames/s and the latest episodes per 2000 frames, in notebooks and terminals.
-
-    ``tqdm.auto`` draws a widget in Jupyter and a text bar in a terminal. A bar that
-    was asked for is still left out when ``$MGVN_PROGRESS`` is ``0``, ``off``,
-    ``false`` or ``no``: the book's Sphinx extension (``book/_ext/mgvn_book.py``) sets
-    it, so that a book build's kernels keep their logs and pages free of bars.
-    """
-
-    QUIET = ("0", "off", "false", "no")
-
-    @classmethod
-    def wanted(cls, requested: bool, environ=os.environ) -> bool:
-        """Whether to draw a bar: ``requested``, unless ``$MGVN_PROGRESS`` turns bars off."""
-        return bool(requested) and environ.get("MGVN_PROGRESS", "").strip().lower() not in cls.QUIET
-
-    def __init__(self, total: int, start: int, enabled: bool, desc: str):
-        self.bar = None
-        if self.wanted(enabled):
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, initial=start, unit="frame", unit_scale=True, desc=desc, smoothing=0.1)
-
-    def update(self, n: int, curve: list[int]) -> None:
-        if self.bar is not None:
-            self.bar.update(n)
-            if len(curve) > 1:
-                self.bar.set_postfix_str(f"ep/2000f {curve[-2]}", refresh=False)
-
-    def close(self):
-        if self.bar is not None:
-            self.bar.close()
-
-
 def _threads(cfg: A3CConfig) -> int:
-    if cfg.threads_per_worker > 0:
-        return cfg.threads_per_worker
-    return max(1, (os.cpu_count() or 1) // cfg.num_workers)
+    return threads_for(cfg.num_workers, cfg.threads_per_worker)
 
 
 def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None,
@@ -762,18 +690,7 @@ def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, lea
         payload["invdm_square_avg"] = [v.clone() for v in invdm_square_avg]
     if scene_curves is not None:
         payload["scene_curves"] = [[int(x) for x in c] for c in scene_curves]
-    # a temporary name of this writer's own (host, process, object): two writers never share one
-    tmp = path.with_name(f"{path.name}.{platform.node()}.{os.getpid()}.{id(payload):x}.tmp")
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)  # atomic: a run killed while saving keeps its previous checkpoint
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def load_checkpoint(path: str | Path) -> dict:
-    """A checkpoint's contents (``weights_only=True``: no code is unpickled)."""
-    return torch.load(path, weights_only=True)
+    save_checkpoint(path, payload)  # atomic (mgvn.runs)
 
 
 def _prepare(cfg: A3CConfig, scene):
@@ -847,17 +764,14 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     ckpt = Path(checkpoint) if checkpoint else None
     if ckpt is not None and ckpt.exists():
         d = load_checkpoint(ckpt)
-        saved = json.loads(d["config"])
-        mine = dataclasses.asdict(cfg)
-        # a field added after the checkpoint was written takes the value that matches what the
-        # code did before it existed
-        before = {**dataclasses.asdict(A3CConfig()), **_BEFORE_FIELD_EXISTED}
         # what only sets the length, the checkpoint interval or the speed may change on a resume
         ignored = {"total_frames", "checkpoint_every", "threads_per_worker"}
         ignored |= set(INVDM_ONLY_FIELDS) if not cfg.use_invdm else set()  # they change nothing without InvDM
-        diff = {k for k in mine if k not in ignored and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k]))}
+        # a field added after the checkpoint was written takes the value that matches what the
+        # code did before it existed
+        diff = config_changes(json.loads(d["config"]), cfg, ignored, _BEFORE_FIELD_EXISTED)
         if diff:
-            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {sorted(diff)})")
+            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {diff})")
         net.load_state_dict(d["model"])
         for v, s in zip(square_avg, d["square_avg"]):
             v.copy_(s)
@@ -878,7 +792,7 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     def elapsed() -> float:  # training wall time summed over every sitting of this run
         return prior_wall + time.time() - start_time
 
-    bar = _Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
+    bar = Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     try:
         if cfg.num_workers == 1:
             frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
@@ -895,12 +809,8 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
                        scene if isinstance(scene, SceneSet) else None, per_scene)
 
 
-def _record(curve: list[int], frames_after: int, episodes: int) -> None:
-    """Add ``episodes`` to the 2000-frame window holding frame ``frames_after``."""
-    k = (frames_after - 1) // 2000
-    while len(curve) <= k:
-        curve.append(0)
-    curve[k] += episodes
+_record = record_episodes  # mgvn.runs
+_Progress = Progress  # the name tests and older code use
 
 
 def _record_scenes(scene_curves: list[list[int]] | None, frames_after: int, s: dict) -> None:
@@ -1041,79 +951,3 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
         _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
                          invdm_square_avg=invdm_square_avg, scene_curves=scene_curves)
     return frames
-
-
-# ------------------------------------------------------------------ the trained policy
-
-def sample_rows(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One action per row of ``p: (B, A)``, drawn as ``[rng.choice(A, p=row / row.sum()) for row in p]`` would.
-
-    The same uniform draws and the same cumulative-sum rule as ``Generator.choice``, for
-    all rows at once (a Python loop over the rows cost a third of an evaluation).
-    """
-    p = p / p.sum(1, keepdims=True)
-    cdf = p.cumsum(1)
-    cdf /= cdf[:, -1:]
-    u = rng.random(len(p))
-    return np.minimum((cdf <= u[:, None]).sum(1), p.shape[1] - 1)
-
-
-class NetworkPolicy:
-    """A trained network as a policy (see :mod:`mgvn.evaluation`): greedy or sampling.
-
-    Goal features are encoded once per goal and cached (exact: no gradients while acting).
-    ``branch``: the scene index of ``scene`` among the scenes a multibranch network was
-    trained on (its fully connected layers' branch); a one-branch network needs none.
-    """
-
-    def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True, branch: int | None = None):
-        if net.branches > 1 and (isinstance(branch, bool) or not isinstance(branch, int)
-                                 or not 0 <= branch < net.branches):
-            raise ValueError(f"a multibranch network ({net.branches} scenes) acts in one scene's branch: give "
-                             f"branch=0..{net.branches - 1} (the scene's index in the run's scenes), got {branch!r}")
-        self.net, self.scene, self.greedy = net.eval(), scene, greedy
-        self.branch = branch if net.branches > 1 else None
-        self.obs = observation_tensor(scene)
-        self.inputs = Encoder.preprocess(self.obs)  # (N, 3, 84, 84): the encoder's input for every view, once
-        self._goal_row = np.full(scene.num_states, -1, dtype=np.int64)  # state -> row of _goal_table
-        self._goal_table = torch.zeros(0, net.encoder.fc.out_features)
-        self.lstm_state = None
-        self._reset = None
-
-    def _goal_features(self, goals: np.ndarray) -> torch.Tensor:
-        missing = np.unique(goals[self._goal_row[goals] < 0])
-        if len(missing):
-            self._goal_row[missing] = len(self._goal_table) + np.arange(len(missing))
-            self._goal_table = torch.cat([self._goal_table,
-                                          self.net.encoder(self.inputs[torch.from_numpy(missing)], self.branch)])
-        return self._goal_table[torch.from_numpy(self._goal_row[goals])]
-
-    def reset(self, mask: np.ndarray) -> None:
-        mask = torch.as_tensor(np.asarray(mask, dtype=bool))
-        if self.lstm_state is None or len(self.lstm_state[0]) != len(mask):
-            self.lstm_state = self.net.initial_state(len(mask))
-            self._reset = torch.ones(len(mask), dtype=torch.bool)
-        else:
-            self._reset = self._reset | mask
-
-    @torch.no_grad()
-    def _forward(self, states, goals):
-        if self.lstm_state is None or len(self.lstm_state[0]) != len(states):
-            self.reset(np.ones(len(states), dtype=bool))
-        f_s = self.net.encoder(self.inputs[torch.as_tensor(np.asarray(states, dtype=np.int64))], self.branch)
-        self.lstm_state = self.net.recur(f_s, self.lstm_state, self._reset)
-        self._reset = torch.zeros(len(states), dtype=torch.bool)
-        goal_features = self._goal_features(np.asarray(goals, dtype=np.int64))
-        logits, _ = self.net.heads(self.net.h_a(f_s, goal_features, self.branch), self.lstm_state[0], self.branch)
-        return logits
-
-    def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
-        logits = self._forward(states, goals)
-        if self.greedy:
-            return logits.argmax(-1).numpy()
-        p = F.softmax(logits, -1).numpy().astype(np.float64)
-        return sample_rows(p, rng)
-
-    def action_probs(self, states, goals) -> np.ndarray:
-        """``(B, 3)`` action probabilities at the next step (advances the LSTM like ``act``)."""
-        return F.softmax(self._forward(states, goals), -1).numpy()

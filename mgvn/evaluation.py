@@ -6,6 +6,9 @@ A *policy* here acts on a batch of environments of one scene:
   True (their episodes just began);
 - ``policy.act(states, goals, rng) -> actions`` with ``states, goals: (B,) int``.
 
+Every learner's trained network is a policy here too: :class:`NetworkPolicy` (A3C's
+actor-critic), :class:`mgvn.baselines.dqn.QPolicy` (DQN's Q-network).
+
 Policies that look at images read them from ``scene.observations[states]``; the
 random walk and the shortest-path oracle read nothing but the tables.
 
@@ -24,7 +27,12 @@ from typing import Sequence
 
 import numpy as np
 
+import torch
+import torch.nn.functional as F
+
 from .envs import BatchedNavigation
+from .nets import Encoder, MultigoalNet
+from .runs import observation_tensor
 from .scenes.graph import SceneGraph
 
 FRAMES_PER_POINT = 2000  # paper Sec. V
@@ -201,13 +209,89 @@ def evaluate_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_
     return EpisodeStats(goals, start, done, length, shortest)
 
 
+# -------------------------------------------------------------------------- trained networks
+
+def sample_rows(p: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One action per row of ``p: (B, A)``, drawn as ``[rng.choice(A, p=row / row.sum()) for row in p]`` would.
+
+    The same uniform draws and the same cumulative-sum rule as ``Generator.choice``, for
+    all rows at once (a Python loop over the rows cost a third of an evaluation).
+    """
+    p = p / p.sum(1, keepdims=True)
+    cdf = p.cumsum(1)
+    cdf /= cdf[:, -1:]
+    u = rng.random(len(p))
+    return np.minimum((cdf <= u[:, None]).sum(1), p.shape[1] - 1)
+
+
+class NetworkPolicy:
+    """A trained network as a policy (see :mod:`mgvn.evaluation`): greedy or sampling.
+
+    Goal features are encoded once per goal and cached (exact: no gradients while acting).
+    ``branch``: the scene index of ``scene`` among the scenes a multibranch network was
+    trained on (its fully connected layers' branch); a one-branch network needs none.
+    """
+
+    def __init__(self, net: MultigoalNet, scene: SceneGraph, greedy: bool = True, branch: int | None = None):
+        if net.branches > 1 and (isinstance(branch, bool) or not isinstance(branch, int)
+                                 or not 0 <= branch < net.branches):
+            raise ValueError(f"a multibranch network ({net.branches} scenes) acts in one scene's branch: give "
+                             f"branch=0..{net.branches - 1} (the scene's index in the run's scenes), got {branch!r}")
+        self.net, self.scene, self.greedy = net.eval(), scene, greedy
+        self.branch = branch if net.branches > 1 else None
+        self.obs = observation_tensor(scene)
+        self.inputs = Encoder.preprocess(self.obs)  # (N, 3, 84, 84): the encoder's input for every view, once
+        self._goal_row = np.full(scene.num_states, -1, dtype=np.int64)  # state -> row of _goal_table
+        self._goal_table = torch.zeros(0, net.encoder.fc.out_features)
+        self.lstm_state = None
+        self._reset = None
+
+    def _goal_features(self, goals: np.ndarray) -> torch.Tensor:
+        missing = np.unique(goals[self._goal_row[goals] < 0])
+        if len(missing):
+            self._goal_row[missing] = len(self._goal_table) + np.arange(len(missing))
+            self._goal_table = torch.cat([self._goal_table,
+                                          self.net.encoder(self.inputs[torch.from_numpy(missing)], self.branch)])
+        return self._goal_table[torch.from_numpy(self._goal_row[goals])]
+
+    def reset(self, mask: np.ndarray) -> None:
+        mask = torch.as_tensor(np.asarray(mask, dtype=bool))
+        if self.lstm_state is None or len(self.lstm_state[0]) != len(mask):
+            self.lstm_state = self.net.initial_state(len(mask))
+            self._reset = torch.ones(len(mask), dtype=torch.bool)
+        else:
+            self._reset = self._reset | mask
+
+    @torch.no_grad()
+    def _forward(self, states, goals):
+        if self.lstm_state is None or len(self.lstm_state[0]) != len(states):
+            self.reset(np.ones(len(states), dtype=bool))
+        f_s = self.net.encoder(self.inputs[torch.as_tensor(np.asarray(states, dtype=np.int64))], self.branch)
+        self.lstm_state = self.net.recur(f_s, self.lstm_state, self._reset)
+        self._reset = torch.zeros(len(states), dtype=torch.bool)
+        goal_features = self._goal_features(np.asarray(goals, dtype=np.int64))
+        logits, _ = self.net.heads(self.net.h_a(f_s, goal_features, self.branch), self.lstm_state[0], self.branch)
+        return logits
+
+    def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
+        logits = self._forward(states, goals)
+        if self.greedy:
+            return logits.argmax(-1).numpy()
+        p = F.softmax(logits, -1).numpy().astype(np.float64)
+        return sample_rows(p, rng)
+
+    def action_probs(self, states, goals) -> np.ndarray:
+        """``(B, 3)`` action probabilities at the next step (advances the LSTM like ``act``)."""
+        return F.softmax(self._forward(states, goals), -1).numpy()
+
+
 # -------------------------------------------------------------------------- checkpoints
 
 CHECKPOINT_KEYS = ("model", "config")  # what evaluating a checkpoint of mgvn.a3c.train needs
 
 
 def read_checkpoint(path) -> dict:
-    """A training checkpoint (:func:`mgvn.a3c.load_checkpoint`) with its ``config`` parsed to a dict.
+    """A training checkpoint (:func:`mgvn.runs.load_checkpoint`) with its ``config`` parsed to a dict.
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the
     file and the problem for anything else: not a regular file (checked before it
@@ -219,7 +303,7 @@ def read_checkpoint(path) -> dict:
     import stat
     import zipfile
 
-    from .a3c import load_checkpoint
+    from .runs import load_checkpoint
 
     path = str(path)
     try:

@@ -38,6 +38,25 @@ result also records the hash of everything that determines it (:func:`run_identi
 and a run is skipped only when the stored identity equals the one asked for; otherwise
 :class:`RunConflictError`, raised for the whole grid before anything trains.
 
+**Learners.** A run is a config dataclass of any registered learner; the runner never looks
+inside the algorithm. A :class:`LearnerSpec` names the learner, its config type and methods,
+its ``train`` function and the policy its trained network acts as; :data:`LEARNERS` holds
+them (A3C, DQN). A new learner plugs in by
+
+1. a frozen config dataclass with every field defaulted and at least ``scene``, ``scenes``
+   (``None`` for one scene), ``scene_seed``, ``num_goals``, ``method``, ``seed``,
+   ``total_frames``, ``checkpoint_every``, ``threads_per_worker``, and ``num_workers`` and
+   ``multibranch`` (fields or properties); its ``method`` names are its own;
+2. ``train(cfg, checkpoint=None, progress=True, scene=None, callback=None) ->``
+   :class:`mgvn.runs.TrainResult`, resuming from ``checkpoint`` (a :func:`mgvn.runs.save_checkpoint`
+   file holding at least ``model``, ``config``, ``frames``) and calling
+   ``callback(frames, stats, net)`` after each update;
+3. a policy factory ``policy(net, scene, greedy, branch)`` (see :mod:`mgvn.evaluation`);
+4. ``register_learner(LearnerSpec(...))``, with ``unused_fields`` dropping from a run's identity
+   the fields that change nothing for it.
+
+A result file records its learner's name (``"learner"``); results written before it did are A3C's.
+
 **Several runners on one folder** split the work: each takes the next run nobody holds,
 moves on past runs claimed by a live owner, and when nothing is left waits for those (taking
 over any whose owner dies). All of them end with every result present and exit normally.
@@ -54,7 +73,6 @@ import multiprocessing
 import os
 import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import threading
@@ -65,9 +83,11 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from .a3c import INVDM_ONLY_FIELDS, METHODS, A3CConfig, NetworkPolicy, load_checkpoint, train
+from . import a3c
+from .a3c import INVDM_ONLY_FIELDS, METHODS, A3CConfig
 from .diagnostics import feature_health
-from .evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
+from .evaluation import NetworkPolicy, RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
+from .runs import _COMMIT_AT_IMPORT, _git_state, finite, load_checkpoint, provenance, unique_tmp, write_json_atomic  # noqa: F401
 from .scenes.graph import load_scene
 
 HEARTBEAT_S = 10.0
@@ -86,40 +106,67 @@ IDENTITY_EXCLUDED = {
 }
 
 
+# ------------------------------------------------------------------ learners
+
+@dataclasses.dataclass(frozen=True)
+class LearnerSpec:
+    """How the runner trains, identifies and evaluates the runs of one learner (see the module docstring)."""
+
+    name: str
+    """The learner's name, written into every result (``"learner"``)."""
+    config_type: type
+    """Its frozen config dataclass."""
+    methods: tuple[str, ...]
+    """The values of ``config.method`` it trains (disjoint from every other learner's)."""
+    train: Callable
+    """``train(cfg, checkpoint=, progress=, callback=) -> TrainResult``."""
+    policy: Callable
+    """``policy(net, scene, greedy, branch) -> policy``: the trained network acting greedily or not."""
+    unused_fields: Callable[[dict], dict] = lambda identity: identity  # noqa: E731
+    """The identity without the fields that change nothing for it."""
+    legacy_fields: Callable[[dict, dict], dict] | None = None
+    """``(stored config, payload) -> config``: the values of fields that older results lack."""
+    health: Callable | None = None
+    """``health(net, observations, goals, branch) -> dict`` written as ``feature_health``, or None."""
+
+
+LEARNERS: dict[str, LearnerSpec] = {}
+"""Every registered learner by name."""
+
+
+def register_learner(spec: LearnerSpec) -> LearnerSpec:
+    """Add (or replace) a learner; its methods must not be another learner's."""
+    taken = {m: other.name for other in LEARNERS.values() if other.name != spec.name for m in other.methods}
+    clash = sorted(set(spec.methods) & set(taken))
+    if clash:
+        raise ValueError(f"method(s) {clash} already belong to learner {taken[clash[0]]!r}")
+    LEARNERS[spec.name] = spec
+    return spec
+
+
+def learner_for(cfg) -> LearnerSpec:
+    """The learner whose config type ``cfg`` is."""
+    for spec in LEARNERS.values():
+        if type(cfg) is spec.config_type:
+            return spec
+    raise TypeError(f"no learner is registered for {type(cfg).__name__} (registered: "
+                    f"{', '.join(s.config_type.__name__ for s in LEARNERS.values())}); see mgvn.runner.register_learner")
+
+
+def learner_of(payload: dict) -> LearnerSpec:
+    """The learner of a stored result: its ``"learner"``, else the one whose method it names, else A3C."""
+    if payload.get("learner") in LEARNERS:
+        return LEARNERS[payload["learner"]]
+    method = (payload.get("config") or {}).get("method")
+    for spec in LEARNERS.values():
+        if method in spec.methods:
+            return spec
+    return LEARNERS["a3c"]
+
+
 # ------------------------------------------------------------------ provenance and names
 
-def _git_state() -> tuple[str | None, bool | None]:
-    root = Path(__file__).resolve().parent.parent
-    try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True,
-                                timeout=10).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "mgvn"], cwd=root,
-                                    capture_output=True, text=True, timeout=10).stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        commit, dirty = None, None
-    return commit, dirty
-
-
-# The code a process runs is the code it imported: record the commit as of import time,
-# so a result written after later commits still names the code that produced it.
-_COMMIT_AT_IMPORT = _git_state()
-
-
-def provenance() -> dict:
-    """Where and with what a result was produced."""
-    import gymnasium
-    import torch
-
-    from . import __version__
-
-    commit, dirty = _COMMIT_AT_IMPORT
-    return {"commit": commit, "library_modified": dirty, "mgvn": __version__, "python": sys.version.split()[0],
-            "torch": torch.__version__, "numpy": np.__version__, "gymnasium": gymnasium.__version__,
-            "machine": {"node": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count()},
-            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
-
-
-def run_name(cfg: A3CConfig) -> str:
+def run_name(cfg) -> str:
     """``Bathroom-s0_2goals_a3c_seed0``; with several scenes
     ``Bathroom+Bedroom-s0_4goals_invdm+mgcl_multibranch_seed0`` (or ``_single-branch_``)."""
     if cfg.scenes is not None:
@@ -128,41 +175,16 @@ def run_name(cfg: A3CConfig) -> str:
     return f"{cfg.scene}-s{cfg.scene_seed}_{cfg.num_goals}goals_{cfg.method}_seed{cfg.seed}"
 
 
-def result_path(out_dir: str | Path, cfg: A3CConfig) -> Path:
+def result_path(out_dir: str | Path, cfg) -> Path:
     return Path(out_dir) / f"{run_name(cfg)}.json"
 
 
-def final_checkpoint_path(out_dir: str | Path, cfg: A3CConfig) -> Path:
+def final_checkpoint_path(out_dir: str | Path, cfg) -> Path:
     """Where :func:`run_one` keeps a finished run's last checkpoint (its trained network)."""
     return Path(out_dir) / "checkpoints" / f"{run_name(cfg)}.final.pt"
 
 
-def _finite(x):
-    """NaN (e.g. the mean length of no successful episode) becomes null: strict JSON."""
-    if isinstance(x, float) and x != x:
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x
-
-
-def _unique_tmp(path: Path) -> Path:
-    """A temporary name beside ``path`` that no other writer (host, process, call) uses."""
-    return path.with_name(f"{path.name}.{platform.node()}.{os.getpid()}.{uuid.uuid4().hex[:12]}.tmp")
-
-
-def _write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON to a temporary name of this writer's own, then ``os.replace``: complete or absent."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _unique_tmp(path)
-    try:
-        tmp.write_text(json.dumps(_finite(payload), indent=1, allow_nan=False))
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+_finite, _unique_tmp, _write_json_atomic = finite, unique_tmp, write_json_atomic  # the names this module used
 
 
 # ------------------------------------------------------------------ identity
@@ -187,24 +209,34 @@ class RunConflictError(ValueError):
             f"(nothing was trained).")
 
 
-_FIELD_DEFAULTS = {f.name: f.default for f in dataclasses.fields(A3CConfig)}
+def _field_defaults(config_type: type) -> dict:
+    return {f.name: f.default for f in dataclasses.fields(config_type)}
 
 
-def _norm(name: str, v):
+_FIELD_DEFAULTS = _field_defaults(A3CConfig)
+
+
+def _norm(name: str, v, defaults: dict = _FIELD_DEFAULTS):
     """A field's value in a form that compares equal across JSON round trips (tuples, 1 vs 1.0)."""
-    if isinstance(_FIELD_DEFAULTS.get(name), float) and isinstance(v, (int, float)) and not isinstance(v, bool):
+    if isinstance(defaults.get(name), float) and isinstance(v, (int, float)) and not isinstance(v, bool):
         return float(v)
     if isinstance(v, tuple):
         return list(v)
     return v
 
 
-def run_identity(cfg: A3CConfig, eval_frames: int = DEFAULT_EVAL_FRAMES,
+def run_identity(cfg, eval_frames: int = DEFAULT_EVAL_FRAMES,
                  eval_episodes_per_goal: int = DEFAULT_EVAL_EPISODES_PER_GOAL) -> dict:
-    """Everything that determines a run's result: the configuration but :data:`IDENTITY_EXCLUDED`, and the evaluation."""
-    d = {k: _norm(k, v) for k, v in dataclasses.asdict(cfg).items() if k not in IDENTITY_EXCLUDED}
+    """Everything that determines a run's result: the configuration but :data:`IDENTITY_EXCLUDED`, and the evaluation.
+
+    The learner's ``unused_fields`` drops the fields that change nothing for the run (A3C:
+    :func:`_without_unused_fields`), so that adding a field keeps every stored identity.
+    """
+    spec = learner_for(cfg)
+    defaults = _field_defaults(spec.config_type)
+    d = {k: _norm(k, v, defaults) for k, v in dataclasses.asdict(cfg).items() if k not in IDENTITY_EXCLUDED}
     d["eval_frames"], d["eval_episodes_per_goal"] = int(eval_frames), int(eval_episodes_per_goal)
-    return _without_unused_fields(d)
+    return spec.unused_fields(d)
 
 
 # Fields added for several scenes (Sec. V-C), left out of a one-scene run's identity at their defaults:
@@ -243,17 +275,27 @@ def stored_identity(payload: dict) -> dict:
     ``_HARDWIRED_ORTHOGONAL``), or the default; missing evaluation sizes are the
     defaults of the time, 20,000 frames and 20 episodes per goal.
     """
+    spec = learner_of(payload)
     raw = dict(payload.get("config", {}))
+    if spec.legacy_fields is not None:
+        raw = spec.legacy_fields(raw, payload)
+    defaults = _field_defaults(spec.config_type)
+    d = {k: _norm(k, raw.get(k, default), defaults) for k, default in defaults.items() if k not in IDENTITY_EXCLUDED}
+    d["eval_frames"] = int(payload.get("eval_frames", DEFAULT_EVAL_FRAMES))
+    d["eval_episodes_per_goal"] = int(payload.get("eval_episodes_per_goal", DEFAULT_EVAL_EPISODES_PER_GOAL))
+    return spec.unused_fields(d)
+
+
+def _a3c_legacy_fields(raw: dict, payload: dict) -> dict:
+    """A3C results written before ``init``, ``clip_per_part`` and ``invdm_update`` were fields: what their code did."""
+    raw = dict(raw)
     commit = str((payload.get("provenance") or {}).get("commit") or "")
     for k, before in _LEGACY_BEFORE_FIELDS.items():
         if k not in raw:
             raw[k] = _FIELD_DEFAULTS[k] if commit[:7] in _HARDWIRED_ORTHOGONAL else before
     for k, before in _LEGACY_JOINT.items():
         raw.setdefault(k, before)
-    d = {k: _norm(k, raw.get(k, default)) for k, default in _FIELD_DEFAULTS.items() if k not in IDENTITY_EXCLUDED}
-    d["eval_frames"] = int(payload.get("eval_frames", DEFAULT_EVAL_FRAMES))
-    d["eval_episodes_per_goal"] = int(payload.get("eval_episodes_per_goal", DEFAULT_EVAL_EPISODES_PER_GOAL))
-    return _without_unused_fields(d)
+    return raw
 
 
 def identity_diff(stored: dict, asked: dict) -> list[tuple[str, object, object]]:
@@ -486,16 +528,16 @@ def acquire_claim(out_dir: str | Path, run: str, identity: dict | None = None) -
 # ------------------------------------------------------------------ one run
 
 def evaluate_policy(result_net, scene, goals, frames: int, episodes_per_goal: int, seed: int = 12345,
-                    branch: int | None = None) -> dict:
+                    branch: int | None = None, policy: Callable = NetworkPolicy) -> dict:
     """Greedy and sampling evaluation of a trained network, beside random and oracle.
 
-    ``branch``: the scene's index among a multibranch network's scenes (see :class:`NetworkPolicy`).
+    ``branch``: the scene's index among a multibranch network's scenes (see :class:`NetworkPolicy`);
+    ``policy(net, scene, greedy, branch)``: the learner's policy (:attr:`LearnerSpec.policy`).
     """
     out = {}
     for name, greedy in (("greedy", True), ("sampling", False)):
-        ep = evaluate_episodes(scene, NetworkPolicy(result_net, scene, greedy, branch), goals, episodes_per_goal,
-                               seed=seed)
-        out[name] = {"episodes_per_2000_frames": evaluate_frames(scene, NetworkPolicy(result_net, scene, greedy, branch),
+        ep = evaluate_episodes(scene, policy(result_net, scene, greedy, branch), goals, episodes_per_goal, seed=seed)
+        out[name] = {"episodes_per_2000_frames": evaluate_frames(scene, policy(result_net, scene, greedy, branch),
                                                                  goals, frames, seed=seed), **ep.summary()}
     out["random"] = {"episodes_per_2000_frames": evaluate_frames(scene, RandomPolicy(), goals, frames, seed=seed)}
     out["oracle"] = {"episodes_per_2000_frames": evaluate_frames(scene, ShortestPathPolicy(scene), goals, frames, seed=seed)}
@@ -503,7 +545,7 @@ def evaluate_policy(result_net, scene, goals, frames: int, episodes_per_goal: in
 
 
 def evaluate_scenes(result_net, scenes, goals_per_scene, frames: int, episodes_per_goal: int,
-                    seed: int = 12345) -> tuple[dict, dict]:
+                    seed: int = 12345, policy: Callable = NetworkPolicy) -> tuple[dict, dict]:
     """:func:`evaluate_policy` in each of several scenes, and over all of them: ``(overall, per_scene)``.
 
     ``scenes``: the run's scenes in order (a multibranch network acts in branch ``k`` in
@@ -515,7 +557,8 @@ def evaluate_scenes(result_net, scenes, goals_per_scene, frames: int, episodes_p
     number of episodes per goal and the same number of goals). ``per_scene`` maps scene
     name to its :func:`evaluate_policy`.
     """
-    per_scene = {sc.name: evaluate_policy(result_net, sc, g, frames, episodes_per_goal, seed=seed, branch=k)
+    per_scene = {sc.name: evaluate_policy(result_net, sc, g, frames, episodes_per_goal, seed=seed, branch=k,
+                                          policy=policy)
                  for k, (sc, g) in enumerate(zip(scenes, goals_per_scene))}
     overall = {}
     for policy in ("greedy", "sampling", "random", "oracle"):
@@ -563,7 +606,7 @@ def _ckpt_frames_and_threads(ckpt: Path) -> tuple[int, int | None]:
     return int(d["frames"]), json.loads(d["config"]).get("threads_per_worker")
 
 
-def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
+def attempt_run(cfg, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
                 eval_episodes_per_goal: int = DEFAULT_EVAL_EPISODES_PER_GOAL, progress: bool = False,
                 threads_per_worker: int | None = None) -> dict:
     """Train and evaluate one run unless it is finished or another runner holds it; never waits.
@@ -576,6 +619,7 @@ def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_
     import torch
 
     out_dir = Path(out_dir)
+    spec = learner_for(cfg)
     name, path = run_name(cfg), result_path(out_dir, cfg)
     identity = run_identity(cfg, eval_frames, eval_episodes_per_goal)
     t0 = time.time()
@@ -602,24 +646,26 @@ def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_
         elif threads_per_worker is not None and cfg.threads_per_worker == 0:
             run_cfg = dataclasses.replace(cfg, threads_per_worker=int(threads_per_worker))
         log_event(out_dir, name, "start", gen=claim.gen, config_hash=identity_hash(identity), resume_frames=frames0)
-        res = train(run_cfg, checkpoint=ckpt, progress=progress, callback=claim.check)
+        res = spec.train(run_cfg, checkpoint=ckpt, progress=progress, callback=claim.check)
         slot = run_cfg.num_workers * run_cfg.threads_per_worker
         torch.set_num_threads(slot if slot > 0 else (os.cpu_count() or 1))  # the run's cores, its workers gone
         stats = {k: v for k, v in res.stats.items() if k not in ("episode_lengths", "episodes_per_scene")}
         multi = {}
         if cfg.scenes is None:
             scene = load_scene(cfg.scene, cfg.scene_seed)
-            evaluation = evaluate_policy(res.net, scene, res.goals, eval_frames, eval_episodes_per_goal)
-            health = feature_health(res.net, scene.observations, res.goals)
+            evaluation = evaluate_policy(res.net, scene, res.goals, eval_frames, eval_episodes_per_goal,
+                                         policy=spec.policy)
+            health = spec.health(res.net, scene.observations, res.goals, None) if spec.health else None
         else:  # several scenes (Sec. V-C): evaluated in each, and over all of them
             scenes = res.scene_set.scenes
             goals = res.goals_per_scene
             evaluation, per_scene = evaluate_scenes(res.net, scenes, [goals[sc.name] for sc in scenes], eval_frames,
-                                                    eval_episodes_per_goal)
-            health = feature_health(res.net, scenes[0].observations, goals[scenes[0].name], branch=0)
+                                                    eval_episodes_per_goal, policy=spec.policy)
+            health = (spec.health(res.net, scenes[0].observations, goals[scenes[0].name], 0) if spec.health
+                      else None)
             multi = {"scenes": list(res.scene_set.names), "goals_per_scene": goals, "final_eval_per_scene": per_scene,
                      "scene_curves": {n: c.tolist() for n, c in zip(res.scene_set.names, res.scene_curves)}}
-        payload = {"name": name, "config": dataclasses.asdict(run_cfg), "seed": cfg.seed,
+        payload = {"name": name, "learner": spec.name, "config": dataclasses.asdict(run_cfg), "seed": cfg.seed,
                    "config_hash": identity_hash(identity), "eval_frames": int(eval_frames),
                    "eval_episodes_per_goal": int(eval_episodes_per_goal),
                    "goals": res.goals.tolist(), "curve_frames": res.curve_frames.tolist(), "curve": res.curve.tolist(),
@@ -643,7 +689,7 @@ def attempt_run(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_
         raise
 
 
-def run_one(cfg: A3CConfig, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
+def run_one(cfg, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
             eval_episodes_per_goal: int = DEFAULT_EVAL_EPISODES_PER_GOAL, progress: bool = False) -> Path:
     """Train and evaluate one run; write ``<out_dir>/<run_name>.json``; skip it if finished.
 
@@ -848,7 +894,7 @@ def make_executor(kind: str = "local", parallel: int = 1, ray_address: str | Non
 
 # ------------------------------------------------------------------ grids
 
-def grid_status(configs: Iterable[A3CConfig], out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
+def grid_status(configs: Iterable, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES,
                 eval_episodes_per_goal: int = DEFAULT_EVAL_EPISODES_PER_GOAL) -> dict[str, str]:
     """``run -> done | resume | new | held by HOST:PID`` for a grid; writes nothing.
 
@@ -921,7 +967,7 @@ def _fmt_s(s: float) -> str:
     return f"{s:.0f} s" if s < 120 else (f"{s / 60:.0f} min" if s < 7200 else f"{s / 3600:.1f} h")
 
 
-def run_grid(configs: Sequence[A3CConfig], out_dir: str | Path, executor=None, eval_frames: int = DEFAULT_EVAL_FRAMES,
+def run_grid(configs: Sequence, out_dir: str | Path, executor=None, eval_frames: int = DEFAULT_EVAL_FRAMES,
              eval_episodes_per_goal: int = DEFAULT_EVAL_EPISODES_PER_GOAL, wait: bool = True,
              progress: bool = True) -> list[str]:
     """Run every configuration not finished yet in ``out_dir``; return all result paths.
@@ -951,7 +997,7 @@ def run_grid(configs: Sequence[A3CConfig], out_dir: str | Path, executor=None, e
     return [str(out_dir / f"{run_name(c)}.json") for c in configs]
 
 
-def _wait_for_others(busy: list[A3CConfig], out_dir: Path, eval_frames, eval_eps, prog: GridProgress) -> list:
+def _wait_for_others(busy: list, out_dir: Path, eval_frames, eval_eps, prog: GridProgress) -> list:
     """Wait until some of ``busy`` can be claimed (returned) or all are finished by their holders."""
     waiting = list(busy)
     while waiting:
@@ -967,3 +1013,27 @@ def _wait_for_others(busy: list[A3CConfig], out_dir: Path, eval_frames, eval_eps
         if free:
             return waiting  # the free ones are claimed next; the rest come back busy at once
     return []
+
+
+# ------------------------------------------------------------------ the registered learners
+
+def _a3c_policy(net, scene, greedy: bool, branch: int | None = None) -> NetworkPolicy:
+    return NetworkPolicy(net, scene, greedy, branch)
+
+
+def _a3c_health(net, observations, goals, branch):
+    return feature_health(net, observations, goals, branch=branch)
+
+
+register_learner(LearnerSpec("a3c", A3CConfig, tuple(METHODS), a3c.train, _a3c_policy, _without_unused_fields,
+                             _a3c_legacy_fields, _a3c_health))
+
+
+def _register_baselines() -> None:
+    from .baselines import dqn
+
+    register_learner(LearnerSpec("dqn", dqn.DQNConfig, tuple(dqn.METHODS), dqn.train, dqn.QPolicy.make,
+                                 dqn.identity_without_unused_fields))
+
+
+_register_baselines()

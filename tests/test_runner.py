@@ -109,6 +109,41 @@ def test_the_stored_fig6_results_are_recognised_and_left_untouched():
         grid_status(fig6_grid({"Bathroom": 1000}, seeds=range(1), scenes=("Bathroom",)), RESULTS_DIR / "fig6")
 
 
+def test_stored_a3c_results_keep_their_identity_hashes():
+    """The learner registry changed how an identity is computed, not what it is (hashes taken before it)."""
+    pinned = {"fig6/Bathroom-s0_2goals_a3c_seed0.json": "f8bc7c2882b2b702",
+              "fig6/Kitchen-s0_4goals_invdm+mgcl_seed2.json": "71ac14293b786e5c",
+              "fig6-pytorch-init/Bathroom-s0_2goals_invdm_seed0.json": "da787f5dbc612f4a",
+              "fig6-separate/Bathroom-s0_2goals_invdm+mgcl_seed0.json": "405bcd69a74b1ad7"}
+    for path, h in pinned.items():
+        payload = json.loads((RESULTS_DIR / path).read_text())
+        assert runner.learner_of(payload).name == "a3c"
+        assert identity_hash(stored_identity(payload)) == h, path
+    recorded = [p for d in ("fig6-separate", "pilot-invdm-weight") for p in sorted((RESULTS_DIR / d).glob("*.json"))]
+    assert len(recorded) >= 20
+    for p in recorded:  # results that recorded their hash when written
+        payload = json.loads(p.read_text())
+        assert identity_hash(stored_identity(payload)) == payload["config_hash"], p.name
+
+
+def test_a_learner_is_a_registered_config_type():
+    from mgvn.baselines.dqn import DQNConfig
+
+    assert runner.learner_for(tiny()).name == "a3c" and runner.learner_for(DQNConfig()).name == "dqn"
+    with pytest.raises(TypeError, match="no learner is registered for int"):
+        runner.learner_for(3)
+    with pytest.raises(ValueError, match="already belong to learner 'a3c'"):
+        runner.register_learner(dataclasses.replace(runner.LEARNERS["dqn"], name="other", methods=("a3c",)))
+    # a DQN run is named like an A3C run; its identity leaves out HER's fields unless it uses HER
+    dqn = DQNConfig(num_goals=2, total_frames=1000)
+    assert run_name(dqn) == "Bathroom-s0_2goals_dqn_seed0"
+    assert "her_k" not in run_identity(dqn) and run_identity(dqn) == run_identity(dataclasses.replace(dqn, her_k=8))
+    her = dataclasses.replace(dqn, method="dqn+her")
+    assert run_identity(her)["her_k"] == 4 and run_identity(her) != run_identity(dataclasses.replace(her, her_k=8))
+    stored = {"learner": "dqn", "config": dataclasses.asdict(her), **EVAL}
+    assert stored_identity(stored) == run_identity(her, **EVAL)
+
+
 def test_another_configuration_under_the_same_name_is_refused_before_anything_trains(tmp_path, capsys):
     run_grid([tiny()], tmp_path, **EVAL)
     assert "grid: 1/1 done (Bathroom-s0_2goals_a3c_seed0 trained in" in capsys.readouterr().err

@@ -1,0 +1,9 @@
+"""The baselines of Fig. 7 (Sec. V-C), each one module on the environments, curve, checkpoints and result
+files of A3C (:mod:`mgvn.runs`), run by the same grid runner (:mod:`mgvn.runner`):
+
+- :mod:`mgvn.baselines.dqn`: goal-conditioned DQN (Mnih et al. 2015), ``method="dqn"``, and with
+  hindsight relabelling, ``method="dqn+her"`` (Andrychowicz et al. 2017, :mod:`mgvn.baselines.her`).
+"""
+
+from .dqn import DQNConfig, GoalQNetwork, QPolicy, train  # noqa: F401
+from .her import GoalNavigationEnv, her_relabel  # noqa: F401
