@@ -252,7 +252,7 @@ def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
 
 
 def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG7_GOALS, FIG7_MODELS, FIG7_SCALING
+    from .experiments import FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
 
     g = sub.add_parser("fig7", parents=[debug],
                        help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
@@ -267,6 +267,8 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
                    help=f"numbers of scenes of the scaling study, 4 goals each (default "
                         f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
     g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
+    g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
+                   help=f"methods of the grid (default {FIG7_METHOD}); dqn and dqn+her are single-branch only")
     _add_grid_run_args(g)
 
 
@@ -506,8 +508,9 @@ def _run(a) -> int:
 
 
 def _run_fig7(a) -> None:
-    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_MODELS, FIG7_SCALING,
-                              FIG7_SCENES, fig7_grid, run_grid)
+    from .a3c import A3CConfig
+    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
+                              FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid)
     from .scenes.graph import load_scene
 
     goal_counts = FIG7_GOALS if a.goals is None else tuple(a.goals)
@@ -539,7 +542,9 @@ def _run_fig7(a) -> None:
                          f"{max(counts)} scenes (each scene needs at least one environment)")
     cfgs = fig7_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), goal_counts=goal_counts,
                      scaling=scaling, models=a.models or tuple(FIG7_MODELS), num_workers=a.workers,
-                     envs_per_worker=a.envs_per_worker, **kw)
+                     envs_per_worker=a.envs_per_worker, methods=a.methods or (FIG7_METHOD,), **kw)
+    if not cfgs:
+        raise UsageError("the grid has no runs (dqn and dqn+her need the single-branch model in --models)")
     used = sorted({s for c in cfgs for s in c.scenes})
     for s in used:  # every goal count must fit every room, before the first run trains
         cands = len(load_scene(s, 0).goal_candidates)
@@ -547,8 +552,10 @@ def _run_fig7(a) -> None:
         if too_many:
             raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
     if a.executor == "local":  # a Ray cluster's nodes are not this machine
-        biggest = max(cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
-        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+        a3c_cfgs = [c for c in cfgs if isinstance(c, A3CConfig)]  # the resource model is A3C's
+        if a3c_cfgs:
+            biggest = max(a3c_cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
+            _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
     executor = _make_executor(a)
     if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed

@@ -13,6 +13,7 @@ output folder.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -333,6 +334,10 @@ FIG7_SCALING = (1, 2, 3, 4)  # numbers of scenes in the scaling study, 4 goals p
 FIG7_SCALING_GOALS = 4
 FIG7_METHOD = "invdm+mgcl"
 FIG7_MODELS = {"single-branch": False, "multibranch": True}  # name -> A3CConfig.multibranch
+# The methods fig7_grid can list: the paper's InvDM+MgCl, its A3C baseline, and the DQN baselines
+# (mgvn.baselines.dqn; one network for every scene, so single-branch only).
+FIG7_METHODS = ("invdm+mgcl", "a3c", "dqn", "dqn+her")
+FIG7_SINGLE_BRANCH_ONLY = ("dqn", "dqn+her")
 # PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
 # that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
 # Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
@@ -344,8 +349,8 @@ FIG7_FRAMES_ARE_PLACEHOLDERS = True
 def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
               goal_counts: Sequence[int] = FIG7_GOALS, scaling: Sequence[int] = FIG7_SCALING,
               models: Sequence[str] = tuple(FIG7_MODELS), scenes: Sequence[str] = FIG7_SCENES,
-              **overrides) -> list[A3CConfig]:
-    """The configurations of Fig. 7 (Sec. V-C): one InvDM+MgCl agent in several scenes at once.
+              methods: Sequence[str] = (FIG7_METHOD,), **overrides) -> list:
+    """The configurations of Fig. 7 (Sec. V-C): one agent in several scenes at once, InvDM+MgCl by default.
 
     Two parts, each for every model of ``models`` (``single-branch``, ``multibranch``) and seed:
 
@@ -359,7 +364,19 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     ``frames`` maps the number of scenes to training frames per run (default
     :data:`FIG7_FRAMES`, placeholders until a pilot sizes them); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
+
+    ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method is an :class:`A3CConfig`;
+    ``dqn`` and ``dqn+her`` are :class:`~mgvn.baselines.dqn.DQNConfig` runs, single-branch only
+    (listed once for the ``single-branch`` model, and only when it is among ``models``), with one
+    environment per scene, taking those ``overrides`` that are DQNConfig fields.
     """
+    from .baselines.dqn import DQNConfig
+
+    unknown = [m for m in methods if m not in FIG7_METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(FIG7_METHODS)})")
+    dqn_fields = {f.name for f in dataclasses.fields(DQNConfig)}
+    dqn_overrides = {k: v for k, v in overrides.items() if k in dqn_fields}
     frames = dict(FIG7_FRAMES if frames is None else frames)
     unknown = [m for m in models if m not in FIG7_MODELS]
     if unknown:
@@ -374,16 +391,23 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     out, seen = [], set()
     for seed in seeds:  # seeds outermost: a grid cut short still has every cell for the first seeds
         for sc, k in parts:
-            for model in models:
-                multibranch = FIG7_MODELS[model] and len(sc) > 1
-                key = (sc, k, multibranch, seed)
-                if key in seen:
-                    continue
-                seen.add(key)
-                cfg = A3CConfig(scenes=sc, num_goals=k, method=FIG7_METHOD, multibranch=multibranch, seed=seed,
-                                total_frames=int(frames[len(sc)]), **overrides)
-                cfg.validate()
-                out.append(cfg)
+            for method in methods:
+                for model in models:
+                    multibranch = FIG7_MODELS[model] and len(sc) > 1
+                    if method in FIG7_SINGLE_BRANCH_ONLY and FIG7_MODELS[model]:
+                        continue
+                    key = (sc, k, method, multibranch, seed)
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    if method in FIG7_SINGLE_BRANCH_ONLY:
+                        cfg = DQNConfig(scenes=sc, num_goals=k, method=method, seed=seed, num_envs=len(sc),
+                                        total_frames=int(frames[len(sc)]), **dqn_overrides)
+                    else:
+                        cfg = A3CConfig(scenes=sc, num_goals=k, method=method, multibranch=multibranch, seed=seed,
+                                        total_frames=int(frames[len(sc)]), **overrides)
+                    cfg.validate()
+                    out.append(cfg)
     return out
 
 
@@ -392,15 +416,15 @@ def _fig7_cell(result: dict) -> tuple[tuple[str, ...], int, str]:
     return tuple(c["scenes"]), int(c["num_goals"]), "multibranch" if c.get("multibranch") else "single-branch"
 
 
-def fig7_cells(results: Sequence[dict]) -> dict:
+def fig7_cells(results: Sequence[dict], method: str = FIG7_METHOD) -> dict:
     """``(scenes, goals per scene, model) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds.
 
-    Only results with several scenes' fields (``config["scenes"]``) count. A one-scene run
-    is the cell of both models (the two networks coincide there, see :func:`fig7_grid`).
+    Only results of ``method`` with several scenes' fields (``config["scenes"]``) count. A
+    one-scene run is the cell of both models (the two networks coincide there, see :func:`fig7_grid`).
     """
     groups: dict = {}
     for r in results:
-        if not r.get("config", {}).get("scenes"):
+        if not r.get("config", {}).get("scenes") or r["config"].get("method", FIG7_METHOD) != method:
             continue
         sc, k, model = _fig7_cell(r)
         for m in (FIG7_MODELS if len(sc) == 1 else (model,)):
@@ -409,16 +433,17 @@ def fig7_cells(results: Sequence[dict]) -> dict:
 
 
 def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, smooth: int = 5,
-                scene: str | None = None) -> dict:
+                scene: str | None = None, method: str = FIG7_METHOD) -> dict:
     """``model -> (frames (T,), curves (S, T))`` for one Fig. 7 panel, truncated to the shortest run.
 
     ``scene=None``: the overall curve (episodes per 2000 frames over all scenes' goals, the
     paper's metric); a scene's name: the episodes of that scene's environments in the same
-    2000-frame windows of the run (the scene curves add up to the overall one).
+    2000-frame windows of the run (the scene curves add up to the overall one). Only the
+    results of ``method`` count.
     """
     out = {}
     for model in FIG7_MODELS:
-        rs = [r for r in results if r.get("config", {}).get("scenes")
+        rs = [r for r in results if r.get("config", {}).get("scenes") and r["config"].get("method", FIG7_METHOD) == method
               and _fig7_cell(r)[:2] == (tuple(scenes), num_goals)
               and (_fig7_cell(r)[2] == model or len(scenes) == 1)]
         if not rs:

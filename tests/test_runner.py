@@ -119,11 +119,12 @@ def test_stored_a3c_results_keep_their_identity_hashes():
         payload = json.loads((RESULTS_DIR / path).read_text())
         assert runner.learner_of(payload).name == "a3c"
         assert identity_hash(stored_identity(payload)) == h, path
-    recorded = [p for d in ("fig6-separate", "pilot-invdm-weight") for p in sorted((RESULTS_DIR / d).glob("*.json"))]
+    recorded = [json.loads(p.read_text()) for d in ("fig6-separate", "pilot-invdm-weight")
+                for p in sorted((RESULTS_DIR / d).rglob("*.json"))]
+    recorded = [r for r in recorded if isinstance(r, dict) and r.get("config_hash")]
     assert len(recorded) >= 20
-    for p in recorded:  # results that recorded their hash when written
-        payload = json.loads(p.read_text())
-        assert identity_hash(stored_identity(payload)) == payload["config_hash"], p.name
+    for payload in recorded:  # results that recorded their hash when written
+        assert identity_hash(stored_identity(payload)) == payload["config_hash"], payload["name"]
 
 
 def test_a_learner_is_a_registered_config_type():
