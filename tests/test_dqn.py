@@ -49,7 +49,7 @@ def test_dqn_loss_is_the_mean_squared_td_error_of_the_taken_actions(bathroom):
              float(naive(target, int(batch["next_states"][i]), int(batch["goals"][i])).max()) for i in range(3)]
         v = [float(naive(q, int(batch["states"][i]), int(batch["goals"][i]))[batch["actions"][i]]) for i in range(3)]
     assert np.allclose(old_val.detach().numpy(), v, atol=1e-5)
-    assert float(loss) == pytest.approx(np.mean((np.array(y) - np.array(v)) ** 2), rel=1e-4)
+    assert float(loss.detach()) == pytest.approx(np.mean((np.array(y) - np.array(v)) ** 2), rel=1e-4)
 
 
 def test_epsilon_falls_linearly_then_stays_at_its_end_value():
@@ -129,7 +129,7 @@ def test_the_goal_env_view_trains_with_sb3_dqn_and_her(room):
 
 # ------------------------------------------------------------------ training
 
-SMALL = DQNConfig(scene="Small", num_goals=2, total_frames=600, learning_starts=200, buffer_size=2000,
+SMALL = DQNConfig(scene="Small", num_goals=2, total_frames=400, learning_starts=200, buffer_size=2000,
                   target_network_frequency=100, checkpoint_every=300, threads_per_worker=1)
 
 
@@ -138,11 +138,17 @@ def test_a_resumed_run_equals_an_uninterrupted_one(room, tmp_path):
         cfg = dataclasses.replace(SMALL, method=method)
         whole = train(cfg, scene=room, progress=False)
         ckpt = tmp_path / f"{method}.pt"
-        train(dataclasses.replace(cfg, total_frames=300), checkpoint=ckpt, scene=room, progress=False)
+
+        def kill(frames, stats, net):  # the run dies one step after its checkpoint at 300 frames
+            if frames > 300:
+                raise KeyboardInterrupt
+
+        with pytest.raises(KeyboardInterrupt):
+            train(cfg, checkpoint=ckpt, scene=room, progress=False, callback=kill)
         assert load_checkpoint(ckpt)["frames"] == 300
         resumed = train(cfg, checkpoint=ckpt, scene=room, progress=False)
-        assert resumed.frames == whole.frames == 600 and resumed.curve.tolist() == whole.curve.tolist()
-        assert resumed.stats["updates"] == whole.stats["updates"] == (600 - 200) // 4
+        assert resumed.frames == whole.frames == 400 and resumed.curve.tolist() == whole.curve.tolist()
+        assert resumed.stats["updates"] == whole.stats["updates"] == (400 - 200) // 4
         for a, b in zip(whole.net.parameters(), resumed.net.parameters()):
             assert torch.equal(a, b)
         if method == "dqn+her":
@@ -175,3 +181,19 @@ def test_dqn_learns_the_tiny_task(room):
     random = evaluate_frames(room, RandomPolicy(), r.goals, 4000)
     learned = evaluate_frames(room, QPolicy(r.net, room, greedy=True), r.goals, 4000)
     assert learned > 3 * random, f"greedy DQN {learned:.1f} episodes/2000 frames vs random {random:.1f}"
+
+
+def test_the_fig7_grid_lists_the_dqn_baselines_single_branch_with_one_environment_per_scene():
+    from mgvn.experiments import fig7_grid
+    from mgvn.runner import run_name
+
+    cfgs = fig7_grid({4: 1000, 2: 500}, seeds=(0,), goal_counts=(2,), scaling=(2,),
+                     methods=("invdm+mgcl", "dqn", "dqn+her"), num_workers=1, envs_per_worker=4, checkpoint_every=500)
+    names = [run_name(c) for c in cfgs]
+    assert len(names) == len(set(names)) == 2 * (2 + 1 + 1)  # per part: A3C's two models, DQN's and DQN+HER's one
+    dqn = [c for c in cfgs if isinstance(c, DQNConfig)]
+    assert {c.method for c in dqn} == {"dqn", "dqn+her"} and all(c.num_envs == len(c.scenes) for c in dqn)
+    assert all(c.checkpoint_every == 500 for c in dqn)  # the overrides DQNConfig has
+    assert "Bathroom+Bedroom+Kitchen+LivingRoom-s0_2goals_dqn+her_single-branch_seed0" in names
+    with pytest.raises(ValueError, match="unknown method"):
+        fig7_grid({4: 1000}, methods=("icm",))

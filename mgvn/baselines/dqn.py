@@ -55,6 +55,9 @@ Implementation details, each marked in the code:
    with global state ids, environment ``e`` lives in scene ``e % len(scenes)``
    (:class:`~mgvn.envs.MultiSceneNavigation`), and one network serves all scenes
    (single-branch).
+8. With a hard target update (``tau=1``) the target network is fixed between copies, so
+   its encoder runs once per copy over every view of the table, and a batch's target
+   values read those features (exact; the table is at most a few thousand views).
 """
 
 from __future__ import annotations
@@ -306,10 +309,17 @@ class ReplayBuffer:
 
 
 def dqn_loss(q_network: GoalQNetwork, target_network: GoalQNetwork, inputs: torch.Tensor, batch: dict,
-             gamma: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The mean squared TD error of a batch (CleanRL), and ``Q(s, g, a)`` of its transitions ``(B,)``."""
+             gamma: float, target_features: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """The mean squared TD error of a batch (CleanRL), and ``Q(s, g, a)`` of its transitions ``(B,)``.
+
+    ``target_features: (N, 256)``, if given, is the target network's encoder on every view
+    (detail 8); otherwise the target network encodes the batch's views.
+    """
     with torch.no_grad():
-        next_q = target_network(inputs, batch["next_states"], batch["goals"])  # (B, 3)
+        if target_features is not None:
+            next_q = target_network.head(target_features[batch["next_states"]], target_features[batch["goals"]])
+        else:
+            next_q = target_network(inputs, batch["next_states"], batch["goals"])  # (B, 3)
         td_target = td_targets(batch["rewards"], batch["terminated"], next_q, gamma)
     old_val = q_network(inputs, batch["states"], batch["goals"]).gather(1, batch["actions"].unsqueeze(1)).squeeze(1)
     return F.mse_loss(td_target, old_val), old_val
@@ -361,6 +371,7 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
     multi = isinstance(scene, SceneSet)
     scene_curves = [[] for _ in range(scene.num_scenes)] if multi else None
     frames, updates, target_updates, curve, prior_wall = 0, 0, 0, [], 0.0
+    hard_copy = cfg.tau == 1.0
     stats = {"episodes": 0, "relabelled": 0, "updates": 0}
 
     ckpt = Path(checkpoint) if checkpoint else None
@@ -381,6 +392,14 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
         episode, episode_start = json.loads(d["episodes"])
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
+
+    def encode_table(net: GoalQNetwork) -> torch.Tensor | None:  # detail 8: (N, 256), once per target copy
+        if not hard_copy:
+            return None
+        with torch.no_grad():
+            return torch.cat([net.encoder(inputs[i:i + 256]) for i in range(0, len(inputs), 256)])
+
+    target_features = encode_table(target_network)
     start_time = time.time()
 
     def elapsed() -> float:  # training wall time summed over every sitting of this run
@@ -438,7 +457,7 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
                 due = (frames - cfg.learning_starts) // cfg.train_frequency
                 while updates < due:
                     loss, old_val = dqn_loss(q_network, target_network, inputs, rb.sample(cfg.batch_size, rng),
-                                             cfg.gamma)
+                                             cfg.gamma, target_features)
                     optimizer.zero_grad()
                     loss.backward()
                     optimizer.step()
@@ -450,6 +469,7 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
                     with torch.no_grad():
                         for t, p in zip(target_network.parameters(), q_network.parameters()):
                             t.copy_(cfg.tau * p + (1.0 - cfg.tau) * t)
+                    target_features = encode_table(target_network)
             stats["epsilon"] = epsilon
             bar.update(B, curve)
             if callback is not None:
