@@ -377,21 +377,21 @@ def _run(a) -> int:
         print(f"wrote {path}")
         print(json.dumps(r["final_eval"], indent=1))
     elif a.cmd == "evaluate":
-        from .a3c import A3CConfig
         from .envs import resolve_goals
         from .evaluation import read_checkpoint
         from .experiments import _finite, evaluate_policy
-        from .nets import MultigoalNet
+        from .runner import learner_of
 
         if a.scene_file is not None and not Path(a.scene_file).is_file():
             raise UsageError(f"--scene-file {a.scene_file}: no such file")
         d = read_checkpoint(a.checkpoint)
-        fields = {f.name for f in dataclasses.fields(A3CConfig)}
+        spec = learner_of({"config": d["config"]})  # the learner whose method the checkpoint names (A3C if none)
+        fields = {f.name for f in dataclasses.fields(spec.config_type)}
         raw = {k: v for k, v in d["config"].items() if k in fields}
         raw["goals"] = tuple(raw["goals"]) if raw.get("goals") else None
         try:
-            cfg = A3CConfig(**raw)
-            net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
+            cfg = spec.config_type(**raw)
+            net = spec.network(cfg)
             net.load_state_dict(d["model"])
         except (TypeError, ValueError, RuntimeError) as e:
             raise UsageError(f"{a.checkpoint}: not a checkpoint of this mgvn's network "
@@ -405,13 +405,14 @@ def _run(a) -> int:
             scenes = [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
             goals = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scenes]
             _check_evaluation(a.frames, a.episodes_per_goal, cfg.num_goals, max(sc.num_states for sc in scenes))
-            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal)
+            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal, policy=spec.policy)
             print(json.dumps(_finite({"overall": overall, "per_scene": per_scene}), indent=1))
             return 0
         scene = _checkpoint_scene(cfg, a.checkpoint, a.scene_file)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
         _check_evaluation(a.frames, a.episodes_per_goal, len(goals), scene.num_states)
-        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal)), indent=1))
+        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal, policy=spec.policy)),
+                         indent=1))
     elif a.cmd == "fig6":
         from .experiments import FIG6_GOALS, FIG6_SCENES, fig6_grid, run_grid
         from .scenes.graph import load_scene

@@ -128,6 +128,8 @@ class LearnerSpec:
     """``(stored config, payload) -> config``: the values of fields that older results lack."""
     health: Callable | None = None
     """``health(net, observations, goals, branch) -> dict`` written as ``feature_health``, or None."""
+    network: Callable | None = None
+    """``network(cfg) -> nn.Module``: an untrained network of the run's shape, to load a checkpoint's ``model`` into."""
 
 
 LEARNERS: dict[str, LearnerSpec] = {}
@@ -1025,15 +1027,21 @@ def _a3c_health(net, observations, goals, branch):
     return feature_health(net, observations, goals, branch=branch)
 
 
+def _a3c_network(cfg: A3CConfig):
+    from .nets import MultigoalNet
+
+    return MultigoalNet(init=cfg.init, branches=cfg.num_branches)
+
+
 register_learner(LearnerSpec("a3c", A3CConfig, tuple(METHODS), a3c.train, _a3c_policy, _without_unused_fields,
-                             _a3c_legacy_fields, _a3c_health))
+                             _a3c_legacy_fields, _a3c_health, _a3c_network))
 
 
 def _register_baselines() -> None:
     from .baselines import dqn
 
     register_learner(LearnerSpec("dqn", dqn.DQNConfig, tuple(dqn.METHODS), dqn.train, dqn.QPolicy.make,
-                                 dqn.identity_without_unused_fields))
+                                 dqn.identity_without_unused_fields, network=lambda cfg: dqn.GoalQNetwork()))
 
 
 _register_baselines()

@@ -166,7 +166,11 @@ def test_the_runner_trains_and_evaluates_a_dqn_run(tmp_path):
     r = json.loads(open(path).read())
     assert r["learner"] == "dqn" and r["name"] == "Bathroom-s0_2goals_dqn+her_seed0" and r["frames"] == 400
     assert len(r["curve"]) == 1 and r["train_wall_time_s"] > 0 and {"greedy", "sampling"} <= set(r["final_eval"])
-    assert (tmp_path / "checkpoints" / "Bathroom-s0_2goals_dqn+her_seed0.final.pt").exists()
+    final = tmp_path / "checkpoints" / "Bathroom-s0_2goals_dqn+her_seed0.final.pt"
+    assert final.exists()
+    from mgvn.__main__ import main  # the trained network is evaluated like an A3C checkpoint
+
+    assert main(["evaluate", str(final), "--frames", "200", "--episodes-per-goal", "1"]) == 0
     run_grid([cfg], tmp_path, eval_frames=200, eval_episodes_per_goal=1, progress=False)  # found done: not retrained
     assert json.loads(open(path).read())["provenance"] == r["provenance"]
 
