@@ -252,7 +252,7 @@ def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
 
 
 def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG7_GOALS, FIG7_MODELS, FIG7_SCALING
+    from .experiments import FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
 
     g = sub.add_parser("fig7", parents=[debug],
                        help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
@@ -267,6 +267,8 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
                    help=f"numbers of scenes of the scaling study, 4 goals each (default "
                         f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
     g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
+    g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
+                   help=f"methods of the grid (default {FIG7_METHOD}); dqn and dqn+her are single-branch only")
     _add_grid_run_args(g)
 
 
@@ -375,21 +377,21 @@ def _run(a) -> int:
         print(f"wrote {path}")
         print(json.dumps(r["final_eval"], indent=1))
     elif a.cmd == "evaluate":
-        from .a3c import A3CConfig
         from .envs import resolve_goals
         from .evaluation import read_checkpoint
         from .experiments import _finite, evaluate_policy
-        from .nets import MultigoalNet
+        from .runner import learner_of
 
         if a.scene_file is not None and not Path(a.scene_file).is_file():
             raise UsageError(f"--scene-file {a.scene_file}: no such file")
         d = read_checkpoint(a.checkpoint)
-        fields = {f.name for f in dataclasses.fields(A3CConfig)}
+        spec = learner_of({"config": d["config"]})  # the learner whose method the checkpoint names (A3C if none)
+        fields = {f.name for f in dataclasses.fields(spec.config_type)}
         raw = {k: v for k, v in d["config"].items() if k in fields}
         raw["goals"] = tuple(raw["goals"]) if raw.get("goals") else None
         try:
-            cfg = A3CConfig(**raw)
-            net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
+            cfg = spec.config_type(**raw)
+            net = spec.network(cfg)
             net.load_state_dict(d["model"])
         except (TypeError, ValueError, RuntimeError) as e:
             raise UsageError(f"{a.checkpoint}: not a checkpoint of this mgvn's network "
@@ -403,13 +405,14 @@ def _run(a) -> int:
             scenes = [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
             goals = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scenes]
             _check_evaluation(a.frames, a.episodes_per_goal, cfg.num_goals, max(sc.num_states for sc in scenes))
-            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal)
+            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal, policy=spec.policy)
             print(json.dumps(_finite({"overall": overall, "per_scene": per_scene}), indent=1))
             return 0
         scene = _checkpoint_scene(cfg, a.checkpoint, a.scene_file)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
         _check_evaluation(a.frames, a.episodes_per_goal, len(goals), scene.num_states)
-        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal)), indent=1))
+        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal, policy=spec.policy)),
+                         indent=1))
     elif a.cmd == "fig6":
         from .experiments import FIG6_GOALS, FIG6_SCENES, fig6_grid, run_grid
         from .scenes.graph import load_scene
@@ -506,8 +509,9 @@ def _run(a) -> int:
 
 
 def _run_fig7(a) -> None:
-    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_MODELS, FIG7_SCALING,
-                              FIG7_SCENES, fig7_grid, run_grid)
+    from .a3c import A3CConfig
+    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
+                              FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid)
     from .scenes.graph import load_scene
 
     goal_counts = FIG7_GOALS if a.goals is None else tuple(a.goals)
@@ -539,7 +543,9 @@ def _run_fig7(a) -> None:
                          f"{max(counts)} scenes (each scene needs at least one environment)")
     cfgs = fig7_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), goal_counts=goal_counts,
                      scaling=scaling, models=a.models or tuple(FIG7_MODELS), num_workers=a.workers,
-                     envs_per_worker=a.envs_per_worker, **kw)
+                     envs_per_worker=a.envs_per_worker, methods=a.methods or (FIG7_METHOD,), **kw)
+    if not cfgs:
+        raise UsageError("the grid has no runs (dqn and dqn+her need the single-branch model in --models)")
     used = sorted({s for c in cfgs for s in c.scenes})
     for s in used:  # every goal count must fit every room, before the first run trains
         cands = len(load_scene(s, 0).goal_candidates)
@@ -547,8 +553,10 @@ def _run_fig7(a) -> None:
         if too_many:
             raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
     if a.executor == "local":  # a Ray cluster's nodes are not this machine
-        biggest = max(cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
-        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+        a3c_cfgs = [c for c in cfgs if isinstance(c, A3CConfig)]  # the resource model is A3C's
+        if a3c_cfgs:
+            biggest = max(a3c_cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
+            _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
     executor = _make_executor(a)
     if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed
