@@ -1,0 +1,476 @@
+"""Training the scene-generalisation model (Sec. IV, Fig. 3) in many rooms, and testing it in unseen ones (Fig. 8).
+
+One learner steps ``envs`` environments spread over the training rooms (environment ``e``
+in room ``e % rooms``, :class:`~mgvn.envs.MultiSceneNavigation`), reads each view as its
+frozen feature row (:func:`mgvn.features.scene_features`), and per rollout of ``t_max``
+steps:
+
+1. acts with :meth:`GeneralisationNet.step` (no gradients), labelling every step's state
+   with its loop-closure class from the episode's own memory (:class:`LoopClosureTracker`);
+2. runs the rollout again with gradients (:meth:`GeneralisationNet.unroll`), the n-step
+   returns (Eq. 1) and the A3C loss (Eq. 2-4): one RMSProp step;
+3. then the auxiliary losses of the model: ``L_b`` (Eq. 6) on the rollout's loop labels,
+   ``L_c`` (Eq. 7) on pairs of states of each environment's current episode, ``L_InvDM``
+   (Eq. 5) on the rollout's consecutive views: a second RMSProp step with statistics of
+   its own (the "alternate" update, :data:`AUX_UPDATES`).
+
+The rooms (:func:`training_rooms`, :func:`test_rooms`) and the test metric, the success rate
+of episodes from random starts capped at :data:`TEST_MAX_STEPS` actions, are Fig. 8's
+(Sec. V-D).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..a3c import A3CConfig, SharedRMSprop, a3c_losses, n_step_returns, sample_rows
+from ..envs import MultiSceneNavigation, SceneSet
+from ..evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes
+from ..features import BACKBONES, scene_features
+from ..invdm import invdm_batch, invdm_loss
+from ..runs import Progress, TrainResult, config_changes, load_checkpoint, record_episodes, save_checkpoint, threads_for
+from ..scenes.graph import SceneGraph, load_scene
+from ..scenes.spec import CATEGORIES
+from .loop_closure import LoopClosureTracker, class_weights, loop_closure_loss
+from .matching import matching_loss, sample_matching_pairs
+from .net import VARIANTS, GeneralisationNet, build_variant
+
+# The five models of Fig. 8 as run methods (prefixed: "a3c" alone is the multigoal A3C of Fig. 6).
+METHODS = {f"gen-{v}": v for v in VARIANTS}
+FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
+GOALS_PER_ROOM = 5  # Sec. V-D: "five targets"
+TEST_ROOM_SEED = 100  # test rooms are generator seed 100 of each category; training rooms use seeds 0..3
+# INTERPRETATION (Sec. V-D): the paper states no episode cap for its success rate. At 100 actions the
+# random walk succeeds in 13.7% of the test rooms' episodes (mean of the four rooms: 14.3, 12.5, 10.6 and
+# 8.9%, 200 episodes per target), the paper's "about 14%"; at 50 it is 8.2%, at 200 23.7%
+# (book: How we read the paper, read-test-cap).
+TEST_MAX_STEPS = 100
+AUX_UPDATES = ("alternate", "joint")
+
+_A3C = A3CConfig()
+
+
+def room_name(category: str, seed: int) -> str:
+    return f"{category}-{seed}"
+
+
+def parse_room(name: str) -> tuple[str, int]:
+    """``"Kitchen-3" -> ("Kitchen", 3)``; a clear error for anything else."""
+    category, _, seed = str(name).rpartition("-")
+    if category not in CATEGORIES or not seed.isdigit():
+        raise ValueError(f"a room is '<category>-<seed>' with category one of {', '.join(CATEGORIES)}, got {name!r}")
+    return category, int(seed)
+
+
+def load_room(name: str) -> SceneGraph:
+    return load_scene(*parse_room(name))
+
+
+def training_rooms(n: int) -> tuple[str, ...]:
+    """The first ``n`` training rooms, seed after seed, the four categories within a seed.
+
+    4 rooms are seed 0 of each category (the rooms of Fig. 6), 8 add seed 1, and so on:
+    each larger training set holds the smaller ones.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"the number of training rooms must be a positive integer, got {n!r}")
+    if n > 4 * TEST_ROOM_SEED:
+        raise ValueError(f"at most {4 * TEST_ROOM_SEED} training rooms (seeds below the test rooms' {TEST_ROOM_SEED})")
+    return tuple(room_name(CATEGORIES[i % 4], i // 4) for i in range(n))
+
+
+def test_rooms() -> tuple[str, ...]:
+    """Fig. 8's four test rooms, one per category, never in any training set (:func:`training_rooms`)."""
+    return tuple(room_name(c, TEST_ROOM_SEED) for c in CATEGORIES)
+
+
+def room_goals(scene: SceneGraph, num_goals: int = GOALS_PER_ROOM, goal_seed: int = 0) -> np.ndarray:
+    return scene.choose_goals(num_goals, goal_seed)
+
+
+@dataclasses.dataclass(frozen=True)
+class GeneralisationConfig:
+    """Everything that defines a run of one of Fig. 8's models; the A3C settings are :class:`A3CConfig`'s."""
+
+    method: str = "gen-a3c+loop+mapper"
+    """One of :data:`METHODS`: ``gen-`` and a model of Fig. 8 (:data:`~.net.VARIANTS`)."""
+    rooms: int = 4
+    """Training rooms: the first ``rooms`` of :func:`training_rooms` (Fig. 8: 4, 8, 12, 16)."""
+    num_goals: int = GOALS_PER_ROOM
+    """Targets per room (Sec. V-D: five)."""
+    goal_seed: int = 0
+    """Seed of each room's choice of targets."""
+    backbone: str = "efficientnet-lite0"
+    """The frozen feature extractor (:data:`mgvn.features.BACKBONES`)."""
+    total_frames: int = 200_000
+    """Environment frames over all environments."""
+    envs: int = 16
+    """Environments stepped at once, spread over the rooms."""
+    t_max: int = _A3C.t_max
+    gamma: float = _A3C.gamma
+    ent_coef: float = _A3C.ent_coef
+    value_coef: float = _A3C.value_coef
+    lr: float = _A3C.lr
+    """Learning rate of the A3C step; the auxiliary step's is ``aux_lr_scale * lr``."""
+    rmsprop_alpha: float = _A3C.rmsprop_alpha
+    rmsprop_eps: float = _A3C.rmsprop_eps
+    max_grad_norm: float = _A3C.max_grad_norm
+    """Each step's gradient is clipped to this norm."""
+    aux_update: str = "alternate"
+    """``alternate``: the A3C step, then the auxiliary step with RMSProp statistics of its own; ``joint``: one
+    step on the sum of the losses."""
+    aux_lr_scale: float = 1.0
+    """The auxiliary losses' weight: their step's learning rate (``alternate``) or their factor (``joint``)."""
+    loop_class_weights: bool = False
+    """Weight L_b's classes by inverse frequency in each rollout (the paper: plain cross-entropy)."""
+    matching_pairs: int = 4
+    """State pairs drawn per environment per rollout from its current episode for L_c."""
+    max_episode_steps: int = 5000
+    """Training episodes are cut here (as in Fig. 6)."""
+    test_episodes_per_goal: int = 20
+    """Episodes per target of each test room for the success rate."""
+    seed: int = 0
+    checkpoint_every: int = 50_000
+    """Frames between checkpoints (0: none)."""
+    threads_per_worker: int = 0
+    """torch threads (0: all cores); speed only."""
+    num_workers: int = 1
+    """One synchronous learner (see :func:`train`)."""
+
+    # the runner's naming reads these
+    scene_seed: int = 0
+    multibranch: bool = False
+
+    @property
+    def model(self) -> str:
+        return METHODS.get(self.method, self.method)
+
+    @property
+    def scenes(self) -> tuple[str, ...]:
+        """The training rooms' names (the runner evaluates the trained agent in each)."""
+        return training_rooms(self.rooms)
+
+    def validate(self) -> "GeneralisationConfig":
+        problems = []
+        if self.method not in METHODS:
+            problems.append(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.backbone not in BACKBONES:
+            problems.append(f"backbone must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
+        if self.aux_update not in AUX_UPDATES:
+            problems.append(f"aux_update must be one of {', '.join(AUX_UPDATES)}, got {self.aux_update!r}")
+        for name in ("rooms", "num_goals", "total_frames", "envs", "t_max", "matching_pairs", "max_episode_steps",
+                     "test_episodes_per_goal"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                problems.append(f"{name} must be a positive integer, got {v!r}")
+        if self.num_workers != 1:
+            problems.append("the generalisation learner is synchronous: num_workers must be 1")
+        for name in ("lr", "max_grad_norm", "aux_lr_scale"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be positive, got {getattr(self, name)!r}")
+        if isinstance(self.rooms, int) and isinstance(self.envs, int) and self.envs < self.rooms:
+            problems.append(f"envs ({self.envs}) must be at least rooms ({self.rooms}): every room needs an environment")
+        if problems:
+            raise ValueError("invalid GeneralisationConfig: " + "; ".join(problems))
+        return self
+
+
+# ------------------------------------------------------------------ the tables
+
+def room_set(cfg: GeneralisationConfig, rooms: Sequence[SceneGraph] | None = None
+             ) -> tuple[SceneSet, torch.Tensor, list[np.ndarray]]:
+    """The training rooms as one :class:`SceneSet`, their features ``(N, D)`` in its global ids, each room's goals.
+
+    ``rooms``: prebuilt rooms in place of ``cfg``'s (their names label them).
+    """
+    rooms = [load_room(n) for n in cfg.scenes] if rooms is None else list(rooms)
+    scene_set = SceneSet(rooms)
+    feats = torch.from_numpy(np.concatenate([scene_features(r, cfg.backbone) for r in rooms]))
+    goals = [room_goals(r, cfg.num_goals, cfg.goal_seed) for r in rooms]
+    return scene_set, feats, goals
+
+
+def network(cfg: GeneralisationConfig) -> GeneralisationNet:
+    net = build_variant(cfg.model, feature_dim=BACKBONES[cfg.backbone].dim)
+    net.backbone = cfg.backbone
+    return net
+
+
+# ------------------------------------------------------------------ one rollout and its two updates
+
+class Episodes:
+    """Each environment's states of its current episode (for L_c) and its loop labels (for L_b)."""
+
+    def __init__(self, batch: int):
+        self.states: list[list[int]] = [[] for _ in range(batch)]
+        self.loop = LoopClosureTracker(batch)
+
+    def step(self, states: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        for b in np.flatnonzero(starts):
+            self.states[b] = []
+        for b, s in enumerate(states):
+            self.states[b].append(int(s))
+        return self.loop.step(states, starts)
+
+
+def _rollout(net, env, feats, goals_global, state, prev_action, starts, episodes, gen, cfg):
+    """``t_max`` steps of every environment without gradients: the index arrays of the rollout."""
+    T, B = cfg.t_max, cfg.envs
+    states = torch.empty(T, B, dtype=torch.long)
+    goal_states, actions, prev_actions = (torch.empty(T, B, dtype=torch.long) for _ in range(3))
+    rewards, dones, reset = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool), torch.empty(T, B, dtype=torch.bool)
+    loop_labels = torch.empty(T, B, dtype=torch.long)
+    reached = 0
+    per_room = np.zeros(env.scene_set.num_scenes, np.int64)
+    start_state = state
+    with torch.no_grad():
+        for t in range(T):
+            states[t], reset[t] = torch.from_numpy(env.state), starts
+            goal_states[t] = torch.from_numpy(goals_global[env.goal_index])
+            prev_actions[t] = prev_action
+            loop_labels[t] = torch.from_numpy(episodes.step(env.state, starts.numpy()))
+            logits, _, _, state = net.step(feats[states[t]], feats[goal_states[t]], prev_action, state, starts)
+            actions[t] = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
+            step = env.step(actions[t].numpy())
+            dones[t] = torch.from_numpy(step.terminated | step.truncated)
+            rewards[t] = torch.from_numpy(step.reward)
+            reached += int(step.terminated.sum())
+            per_room += np.bincount(env.scene_of_env[step.terminated], minlength=len(per_room))
+            prev_action, starts = actions[t], dones[t].clone()
+        _, bootstrap, _, _ = net.step(feats[torch.from_numpy(env.state)],
+                                      feats[torch.from_numpy(goals_global[env.goal_index])], prev_action, state, starts)
+    return dict(states=states, goals=goal_states, actions=actions, prev_actions=prev_actions, rewards=rewards,
+                dones=dones, reset=reset, loop_labels=loop_labels, bootstrap=bootstrap, start_state=start_state,
+                reached=reached, per_room=per_room), state, prev_action, starts
+
+
+def _aux_loss(net, cfg, r, loop_logits, feats, episodes, rng):
+    """The model's auxiliary losses (Eq. 5-7) on one rollout, summed; and their statistics."""
+    losses, stats = [], {}
+    if net.loop is not None:  # Eq. 6 on every step of the rollout
+        labels = r["loop_labels"]
+        w = class_weights(labels) if cfg.loop_class_weights else None
+        lb, acc, _ = loop_closure_loss(loop_logits, labels, class_weights=w)
+        losses.append(lb)
+        stats.update(loop_loss=float(lb.detach()), loop_acc=acc)
+    if net.matcher is not None:  # Eq. 7 on pairs of each environment's current episode
+        a, b, lab = zip(*(sample_matching_pairs(s, cfg.matching_pairs, rng) for s in episodes.states if s))
+        a, b, lab = (torch.from_numpy(np.concatenate(x)) for x in (a, b, lab))
+        lc, acc = matching_loss(net.matching_logits(feats[a], feats[b]), lab)
+        losses.append(lc)
+        stats.update(matching_loss=float(lc.detach()), matching_acc=acc)
+    if net.action_predictor is not None:  # Eq. 5 on the rollout's consecutive views (row 0 pairs with none)
+        f = feats[r["states"]]
+        B = f.shape[1]
+        before, after, labels, valid = invdm_batch(f, r["actions"], r["dones"], None, torch.zeros(B, dtype=torch.long),
+                                                   torch.ones(B, dtype=torch.bool))
+        li, acc, _ = invdm_loss(net.invdm_logits(before, after), labels, valid)
+        losses.append(li)
+        stats.update(invdm_loss=float(li.detach()), invdm_acc=acc)
+    return (sum(losses) if losses else None), stats
+
+
+def _clipped_grads(loss: torch.Tensor, params: list, max_norm: float, retain_graph: bool = False):
+    """``loss``'s gradients (None for parameters it does not reach), clipped together to ``max_norm``; and their norm."""
+    grads = torch.autograd.grad(loss, params, retain_graph=retain_graph, allow_unused=True)
+    present = [g for g in grads if g is not None]
+    norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g) for g in present])) if present else 0.0
+    scale = min(1.0, max_norm / (float(norm) + 1e-6))
+    if scale < 1.0:
+        for g in present:
+            g.mul_(scale)
+    return list(grads), float(norm)
+
+
+def update(net, cfg, r, feats, episodes, optimizers, rng) -> dict:
+    """The A3C loss (Eq. 1-4) and the auxiliary losses of one rollout ``r``, stepped as ``cfg.aux_update`` says."""
+    logits, values, loop_logits, _ = net.unroll(feats[r["states"]], feats[r["goals"]], r["prev_actions"],
+                                                r["start_state"], r["reset"])
+    returns = n_step_returns(r["rewards"], r["dones"], r["bootstrap"], cfg.gamma)  # Eq. 1
+    pl, vl, en = a3c_losses(logits, values, r["actions"], returns)  # Eq. 2-4
+    n = r["actions"].numel()
+    a3c = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / n
+    aux, stats = _aux_loss(net, cfg, r, loop_logits, feats, episodes, rng)
+    params = list(net.parameters())
+    # INTERPRETATION (Sec. IV-A): "the parameters are updated alternately" by the A3C loss and the
+    # auxiliary losses: per rollout one RMSProp step on each, both gradients taken at the same weights,
+    # each clipped on its own and normalised by statistics of its own (as mgvn's InvDM update,
+    # read-separate-update); "joint" sums them into one step instead
+    # (book: How we read the paper, read-alternate-update).
+    if aux is None or cfg.aux_update == "joint":
+        grads, stats["grad_norm"] = _clipped_grads(a3c if aux is None else a3c + cfg.aux_lr_scale * aux, params,
+                                                   cfg.max_grad_norm)
+        optimizers[0].step(grads)
+    else:
+        grads, stats["grad_norm"] = _clipped_grads(a3c, params, cfg.max_grad_norm, retain_graph=True)
+        aux_grads, stats["aux_grad_norm"] = _clipped_grads(aux, params, cfg.max_grad_norm)
+        optimizers[0].step(grads)
+        optimizers[1].step(aux_grads)
+    stats.update(loss=float(a3c.detach()), policy_loss=float(pl.detach()) / n, value_loss=float(vl.detach()) / n,
+                 entropy=float(en.detach()) / n)
+    return stats
+
+
+def _optimizers(cfg, net, square_avg=None):
+    params = list(net.parameters())
+    sq = square_avg or ([torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params])
+    return (SharedRMSprop(params, sq[0], cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps),
+            SharedRMSprop(params, sq[1], cfg.aux_lr_scale * cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps)), sq
+
+
+# ------------------------------------------------------------------ training
+
+def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progress: bool = True,
+          callback=None, rooms: Sequence[SceneGraph] | None = None) -> TrainResult:
+    """Train one Fig. 8 model on ``cfg.rooms`` training rooms; resume from ``checkpoint`` if it exists.
+
+    ``callback(*_)`` is called after every rollout (the runner's claim check); ``rooms``: prebuilt
+    rooms to train in instead of ``cfg``'s (:func:`room_set`). A resumed run
+    keeps its network, optimizer statistics, curve and frames, and starts new episodes.
+    """
+    cfg.validate()
+    torch.set_num_threads(threads_for(1, cfg.threads_per_worker))
+    torch.manual_seed(cfg.seed)
+    scene_set, feats, goals = room_set(cfg, rooms)
+    env = MultiSceneNavigation(scene_set, goals, cfg.envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
+    goals_global = env.goals
+    net = network(cfg)
+    optimizers, square_avg = _optimizers(cfg, net)
+    frames, curve, scene_curves, stats, prior_wall = 0, [], [[] for _ in range(scene_set.num_scenes)], {}, 0.0
+    ckpt = Path(checkpoint) if checkpoint else None
+    if ckpt is not None and ckpt.exists():
+        d = load_checkpoint(ckpt)
+        diff = config_changes(json.loads(d["config"]), cfg, {"total_frames", "checkpoint_every", "threads_per_worker"})
+        if diff:
+            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {diff})")
+        net.load_state_dict(d["model"])
+        for mine, saved in zip(square_avg[0] + square_avg[1], d["square_avg"] + d["aux_square_avg"]):
+            mine.copy_(saved)
+        frames, curve, prior_wall = int(d["frames"]), list(d["curve"]), float(d["wall_time_s"])
+        scene_curves, stats = [list(c) for c in d["scene_curves"]], json.loads(d["stats"])
+    gen = torch.Generator().manual_seed(cfg.seed + frames)
+    rng = np.random.default_rng(cfg.seed + frames + 1)
+    state, prev_action = net.initial_state(cfg.envs), torch.full((cfg.envs,), -1, dtype=torch.long)
+    starts = torch.ones(cfg.envs, dtype=torch.bool)
+    episodes = Episodes(cfg.envs)
+    bar = Progress(cfg.total_frames, frames, progress, cfg.method)
+    t0, last_ckpt = time.time(), frames
+    sums: dict[str, float] = {}
+    n_updates = 0
+
+    def save():
+        save_checkpoint(ckpt, {"model": net.state_dict(), "square_avg": square_avg[0], "aux_square_avg": square_avg[1],
+                               "config": json.dumps(dataclasses.asdict(cfg)), "frames": frames, "curve": curve,
+                               "scene_curves": scene_curves, "stats": json.dumps(stats),
+                               "wall_time_s": prior_wall + time.time() - t0})
+
+    while frames < cfg.total_frames:
+        r, state, prev_action, starts = _rollout(net, env, feats, goals_global, state, prev_action, starts, episodes,
+                                                 gen, cfg)
+        state = type(state)(*(None if x is None else x.detach() for x in state))
+        s = update(net, cfg, r, feats, episodes, optimizers, rng)
+        n = r["actions"].numel()
+        frames += n
+        record_episodes(curve, frames, r["reached"])
+        for k, c in enumerate(scene_curves):
+            record_episodes(c, frames, int(r["per_room"][k]))
+        n_updates += 1
+        for k, v in s.items():
+            if v == v:  # NaN (no valid pairs) is left out of the means
+                sums[k] = sums.get(k, 0.0) + v
+        stats = {**{k: v / n_updates for k, v in sums.items()}, "updates": n_updates,
+                 "episodes": int(sum(curve))}
+        bar.update(n, curve)
+        if callback is not None:
+            callback(frames, s, net)
+        if ckpt is not None and cfg.checkpoint_every and frames - last_ckpt >= cfg.checkpoint_every:
+            save()
+            last_ckpt = frames
+    bar.close()
+    if ckpt is not None:
+        save()
+    width = len(curve)
+    curves = np.array([c + [0] * (width - len(c)) for c in scene_curves], dtype=np.int64)
+    goals_flat = np.concatenate([scene_set.global_ids(k, g) for k, g in enumerate(goals)])
+    return TrainResult(cfg, net, goals_flat, np.asarray(curve, dtype=np.int64), frames,
+                       prior_wall + time.time() - t0, stats, scene_set=scene_set, scene_curves=curves)
+
+
+# ------------------------------------------------------------------ acting and testing
+
+class FeaturePolicy:
+    """A trained :class:`GeneralisationNet` as a policy (:mod:`mgvn.evaluation`) in one room: greedy or sampling."""
+
+    def __init__(self, net: GeneralisationNet, scene: SceneGraph, greedy: bool = True, branch=None,
+                 backbone: str | None = None):
+        self.net, self.greedy = net.eval(), greedy
+        self.feats = torch.tensor(scene_features(scene, backbone or getattr(net, "backbone", "efficientnet-lite0")))
+        self.state, self.prev_action, self.reset_mask = None, None, None
+
+    @classmethod
+    def make(cls, net, scene, greedy=True, branch=None):
+        return cls(net, scene, greedy, branch)
+
+    def reset(self, mask: np.ndarray) -> None:
+        mask = torch.as_tensor(np.asarray(mask, dtype=bool))
+        if self.state is None or len(self.state.h_s) != len(mask):
+            self.state = self.net.initial_state(len(mask))
+            self.prev_action = torch.full((len(mask),), -1, dtype=torch.long)
+            self.reset_mask = torch.ones(len(mask), dtype=torch.bool)
+        else:
+            self.reset_mask = self.reset_mask | mask
+
+    @torch.no_grad()
+    def _logits(self, states, goals):
+        if self.state is None or len(self.state.h_s) != len(states):
+            self.reset(np.ones(len(states), dtype=bool))
+        s = torch.as_tensor(np.asarray(states, dtype=np.int64))
+        g = torch.as_tensor(np.asarray(goals, dtype=np.int64))
+        logits, _, _, self.state = self.net.step(self.feats[s], self.feats[g], self.prev_action, self.state,
+                                                 self.reset_mask)
+        self.reset_mask = torch.zeros(len(states), dtype=torch.bool)
+        return logits
+
+    def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
+        logits = self._logits(states, goals)
+        a = logits.argmax(-1).numpy() if self.greedy else sample_rows(F.softmax(logits, -1).numpy().astype(np.float64),
+                                                                      rng)
+        self.prev_action = torch.as_tensor(a, dtype=torch.long)
+        return a
+
+    def action_probs(self, states, goals) -> np.ndarray:
+        p = F.softmax(self._logits(states, goals), -1).numpy()
+        self.prev_action = torch.as_tensor(p.argmax(-1), dtype=torch.long)
+        return p
+
+
+def test_success(net: GeneralisationNet, rooms: Sequence[str] | None = None, num_goals: int = GOALS_PER_ROOM,
+                 goal_seed: int = 0, episodes_per_goal: int = 20, max_steps: int = TEST_MAX_STEPS,
+                 seed: int = 12345) -> dict:
+    """Fig. 8's metric: success rate in rooms never trained on, for the network (greedy and sampling), random and oracle.
+
+    Returns ``{"rooms": [...], "max_steps": ..., policy: {"success_rate": mean over rooms,
+    "per_room": {room: rate}}}`` for ``greedy``, ``sampling``, ``random``, ``oracle``; every policy
+    meets the same starts and targets.
+    """
+    rooms = tuple(test_rooms() if rooms is None else rooms)
+    out = {"rooms": list(rooms), "max_steps": int(max_steps), "episodes_per_goal": int(episodes_per_goal)}
+    per = {k: {} for k in ("greedy", "sampling", "random", "oracle")}
+    for name in rooms:
+        room = load_room(name)
+        goals = room_goals(room, num_goals, goal_seed)
+        policies = {"greedy": FeaturePolicy(net, room, True), "sampling": FeaturePolicy(net, room, False),
+                    "random": RandomPolicy(), "oracle": ShortestPathPolicy(room)}
+        for k, pol in policies.items():
+            per[k][name] = evaluate_episodes(room, pol, goals, episodes_per_goal, max_steps, seed).success_rate
+    for k, v in per.items():
+        out[k] = {"success_rate": float(np.mean(list(v.values()))), "per_room": v}
+    return out
