@@ -14,7 +14,7 @@ steps:
    (Eq. 5) on the rollout's consecutive views: a second RMSProp step with statistics of
    its own (the "alternate" update, :data:`AUX_UPDATES`).
 
-The rooms (:func:`training_rooms`, :func:`test_rooms`) and the test metric, the success rate
+The rooms (:func:`training_rooms`, :func:`held_out_rooms`) and the test metric, the success rate
 of episodes from random starts capped at :data:`TEST_MAX_STEPS` actions, are Fig. 8's
 (Sec. V-D).
 """
@@ -87,7 +87,7 @@ def training_rooms(n: int) -> tuple[str, ...]:
     return tuple(room_name(CATEGORIES[i % 4], i // 4) for i in range(n))
 
 
-def test_rooms() -> tuple[str, ...]:
+def held_out_rooms() -> tuple[str, ...]:
     """Fig. 8's four test rooms, one per category, never in any training set (:func:`training_rooms`)."""
     return tuple(room_name(c, TEST_ROOM_SEED) for c in CATEGORIES)
 
@@ -452,7 +452,7 @@ class FeaturePolicy:
         return p
 
 
-def test_success(net: GeneralisationNet, rooms: Sequence[str] | None = None, num_goals: int = GOALS_PER_ROOM,
+def held_out_success(net: GeneralisationNet, rooms: Sequence[str] | None = None, num_goals: int = GOALS_PER_ROOM,
                  goal_seed: int = 0, episodes_per_goal: int = 20, max_steps: int = TEST_MAX_STEPS,
                  seed: int = 12345) -> dict:
     """Fig. 8's metric: success rate in rooms never trained on, for the network (greedy and sampling), random and oracle.
@@ -461,7 +461,7 @@ def test_success(net: GeneralisationNet, rooms: Sequence[str] | None = None, num
     "per_room": {room: rate}}}`` for ``greedy``, ``sampling``, ``random``, ``oracle``; every policy
     meets the same starts and targets.
     """
-    rooms = tuple(test_rooms() if rooms is None else rooms)
+    rooms = tuple(held_out_rooms() if rooms is None else rooms)
     out = {"rooms": list(rooms), "max_steps": int(max_steps), "episodes_per_goal": int(episodes_per_goal)}
     per = {k: {} for k in ("greedy", "sampling", "random", "oracle")}
     for name in rooms:

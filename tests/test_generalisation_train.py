@@ -1,0 +1,147 @@
+"""The generalisation learner (Sec. IV, Fig. 8): its rooms, its two updates, and that it learns a tiny task.
+
+Learning budget (measured on this 2-core machine while other work shared the cores): two
+48-state ``small_room(4, 3)`` rooms, 2 goals each, 16 environments, seed 0. A3C+Loop+Mapper
+went from 20 episodes per 2000 frames (random: 17-20) to 221 at 40-50k frames and 249 at
+50-60k; its greedy policy then scored 308 and 351 of the oracle's 397 and 411.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
+from mgvn.generalisation import train as gtrain
+from mgvn.generalisation.train import (FIG8_ROOM_COUNTS, METHODS, Episodes, FeaturePolicy, GeneralisationConfig,
+                                       parse_room, room_set, held_out_rooms, training_rooms)
+from mgvn.scenes.graph import build_graph
+from mgvn.scenes.spec import small_room
+
+
+@pytest.fixture(scope="module")
+def tiny_rooms():
+    return [build_graph(small_room(4, 3, s)) for s in (0, 1)]
+
+
+def test_test_rooms_are_in_no_training_set_and_training_sets_nest():
+    for n in FIG8_ROOM_COUNTS:
+        rooms = training_rooms(n)
+        assert len(set(rooms)) == n
+        assert not set(rooms) & set(held_out_rooms())
+        assert {parse_room(r)[0] for r in rooms} == {parse_room(r)[0] for r in held_out_rooms()}  # every category
+    assert training_rooms(4) == training_rooms(8)[:4] and training_rooms(12) == training_rooms(16)[:12]
+    assert sorted(parse_room(r)[1] for r in training_rooms(16)) == [0] * 4 + [1] * 4 + [2] * 4 + [3] * 4
+
+
+@pytest.mark.parametrize("bad", ["Kitchen", "Garage-1", "Kitchen-x", "-3"])
+def test_a_bad_room_name_is_refused(bad):
+    with pytest.raises(ValueError, match="category"):
+        parse_room(bad)
+
+
+def test_bad_configurations_are_refused_with_the_reason():
+    with pytest.raises(ValueError, match="method"):
+        GeneralisationConfig(method="a3c").validate()
+    with pytest.raises(ValueError, match="envs"):
+        GeneralisationConfig(rooms=16, envs=8).validate()
+    with pytest.raises(ValueError, match="aux_update"):
+        GeneralisationConfig(aux_update="sometimes").validate()
+    assert set(METHODS.values()) == {"a3c", "a3c+invdm", "a3c+loop", "a3c+mapper", "a3c+loop+mapper"}
+
+
+def test_episode_memory_labels_revisits_and_forgets_at_an_episode_start():
+    ep = Episodes(2)
+    walk = [(5, 7), (6, 7), (5, 7), (5, 8)]  # env 0 returns to 5 after 2 steps; env 1 stands on 7 twice
+    starts = [(True, True), (False, False), (False, False), (False, True)]
+    labels = [ep.step(np.array(s), np.array(r)) for s, r in zip(walk, starts)]
+    assert [int(x[0]) for x in labels] == [3, 3, 0, 0]  # first, first, revisit after 2, revisit after 1
+    assert [int(x[1]) for x in labels] == [3, 0, 0, 3]  # a new episode at step 3: state 8 is a first visit
+    assert ep.states == [[5, 6, 5, 5], [8]]
+
+
+def _rollout(tiny_rooms, cfg):
+    scene_set, feats, goals = room_set(cfg, tiny_rooms)
+    env = gtrain.MultiSceneNavigation(scene_set, goals, cfg.envs, seed=0)
+    torch.manual_seed(0)
+    net = gtrain.network(cfg)
+    episodes = Episodes(cfg.envs)
+    r, *_ = gtrain._rollout(net, env, feats, env.goals, net.initial_state(cfg.envs),
+                            torch.full((cfg.envs,), -1, dtype=torch.long), torch.ones(cfg.envs, dtype=torch.bool),
+                            episodes, torch.Generator().manual_seed(0), cfg)
+    return net, feats, episodes, r
+
+
+def test_the_alternate_update_steps_each_loss_with_its_own_clipped_gradient_and_statistics(tiny_rooms):
+    cfg = GeneralisationConfig(method="gen-a3c+loop+mapper", rooms=2, envs=4, num_goals=2, t_max=6)
+    net, feats, episodes, r = _rollout(tiny_rooms, cfg)
+    params = list(net.parameters())
+    # the two gradients by hand, at the weights before the update
+    logits, values, loop_logits, _ = net.unroll(feats[r["states"]], feats[r["goals"]], r["prev_actions"],
+                                                r["start_state"], r["reset"])
+    returns = gtrain.n_step_returns(r["rewards"], r["dones"], r["bootstrap"], cfg.gamma)
+    pl, vl, en = gtrain.a3c_losses(logits, values, r["actions"], returns)
+    a3c = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / r["actions"].numel()
+    aux, _ = gtrain._aux_loss(net, cfg, r, loop_logits, feats, episodes, np.random.default_rng(3))
+
+    def clipped(loss):
+        g = [torch.zeros_like(p) if x is None else x
+             for p, x in zip(params, torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True))]
+        norm = float(torch.linalg.vector_norm(torch.stack([x.double().norm() for x in g])))  # float64: exact enough
+        return [x * min(1.0, cfg.max_grad_norm / (norm + 1e-6)) for x in g], norm
+
+    g_a3c, n_a3c = clipped(a3c)
+    g_aux, n_aux = clipped(aux)
+    assert n_a3c > cfg.max_grad_norm or n_aux > cfg.max_grad_norm  # the clip acts: the test sees it
+    before = [p.detach().clone() for p in params]
+    optimizers, square_avg = gtrain._optimizers(cfg, net)
+    stats = gtrain.update(net, cfg, r, feats, episodes, optimizers, np.random.default_rng(3))
+    assert stats["grad_norm"] == pytest.approx(n_a3c, rel=2e-4)  # float32 norms of ~1M values
+    assert stats["aux_grad_norm"] == pytest.approx(n_aux, rel=2e-4)
+    a = 1 - cfg.rmsprop_alpha
+    for v, g in zip(square_avg[0], g_a3c):  # from zero: v = (1 - alpha) g^2, A3C's gradient alone
+        torch.testing.assert_close(v, a * g * g, rtol=1e-4, atol=1e-12)
+    for v, g in zip(square_avg[1], g_aux):
+        torch.testing.assert_close(v, a * g * g, rtol=1e-4, atol=1e-12)
+    lr, eps = cfg.lr, cfg.rmsprop_eps
+    for p, p0, g1, g2 in zip(params, before, g_a3c, g_aux):
+        step = lr * g1 / ((a * g1 * g1).sqrt() + eps) + cfg.aux_lr_scale * lr * g2 / ((a * g2 * g2).sqrt() + eps)
+        torch.testing.assert_close(p.detach(), p0 - step, rtol=1e-4, atol=1e-6)
+
+
+def test_the_joint_update_is_one_step_on_the_summed_loss(tiny_rooms):
+    cfg = GeneralisationConfig(method="gen-a3c+mapper", rooms=2, envs=4, num_goals=2, aux_update="joint")
+    net, feats, episodes, r = _rollout(tiny_rooms, cfg)
+    optimizers, square_avg = gtrain._optimizers(cfg, net)
+    stats = gtrain.update(net, cfg, r, feats, episodes, optimizers, np.random.default_rng(0))
+    assert "aux_grad_norm" not in stats
+    assert all(float(v.abs().sum()) == 0 for v in square_avg[1])  # the second statistics stay unused
+
+
+@pytest.mark.learning
+def test_a3c_with_loop_and_mapper_learns_two_tiny_rooms(tiny_rooms):
+    cfg = GeneralisationConfig(method="gen-a3c+loop+mapper", rooms=2, envs=16, num_goals=2, total_frames=50_000,
+                               checkpoint_every=0)
+    res = gtrain.train(cfg, progress=False, rooms=tiny_rooms)
+    where, local = res.scene_set.local_ids(res.goals)
+    assert res.curve[:3].mean() < 40  # starts near the random walk's 17-20
+    for k, room in enumerate(tiny_rooms):
+        goals = local[where == k]
+        random = evaluate_frames(room, RandomPolicy(), goals, 10_000)
+        oracle = evaluate_frames(room, ShortestPathPolicy(room), goals, 10_000)
+        learned = max(evaluate_frames(room, FeaturePolicy(res.net, room, greedy), goals, 10_000)
+                      for greedy in (True, False))
+        assert learned > 0.4 * oracle > 4 * random, (room.name, learned, oracle, random)
+
+
+def test_a_checkpointed_run_resumes_to_the_same_length_and_refuses_another_configuration(tiny_rooms, tmp_path):
+    cfg = GeneralisationConfig(method="gen-a3c+loop", rooms=2, envs=4, num_goals=2, total_frames=400,
+                               checkpoint_every=200)
+    ckpt = tmp_path / "run.pt"
+    first = gtrain.train(cfg, checkpoint=ckpt, progress=False, rooms=tiny_rooms)
+    assert ckpt.exists() and first.frames == 400
+    longer = gtrain.train(dataclasses.replace(cfg, total_frames=800), checkpoint=ckpt, progress=False, rooms=tiny_rooms)
+    assert longer.frames == 800 and len(longer.curve) == 1 and longer.curve[0] >= first.curve[0]
+    with pytest.raises(ValueError, match="different configuration"):
+        gtrain.train(dataclasses.replace(cfg, lr=1e-3), checkpoint=ckpt, progress=False, rooms=tiny_rooms)
