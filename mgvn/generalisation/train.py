@@ -48,11 +48,12 @@ METHODS = {f"gen-{v}": v for v in VARIANTS}
 FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
 GOALS_PER_ROOM = 5  # Sec. V-D: "five targets"
 TEST_ROOM_SEED = 100  # test rooms are generator seed 100 of each category; training rooms use seeds 0..3
-# INTERPRETATION (Sec. V-D): the paper states no episode cap for its success rate. At 100 actions the
-# random walk succeeds in 13.7% of the test rooms' episodes (mean of the four rooms: 14.3, 12.5, 10.6 and
-# 8.9%, 200 episodes per target), the paper's "about 14%"; at 50 it is 8.2%, at 200 23.7%
+# INTERPRETATION (Sec. V-D): the paper states no episode cap for its success rate, only that the random
+# walk succeeds in about 14%. The cap is the multiple of 25 actions at which the random walk comes
+# closest to that on the test episodes (the held-out rooms' five targets, 200 episodes per target):
+# 150 actions, 13.4% (22.5, 12.6, 10.0 and 8.6% by room); 125 gave 11.8%, 175 15.1%
 # (book: How we read the paper, read-test-cap).
-TEST_MAX_STEPS = 100
+TEST_MAX_STEPS = 150
 AUX_UPDATES = ("alternate", "joint")
 
 _A3C = A3CConfig()
