@@ -302,3 +302,57 @@ def check_per_scene_parameters(names) -> str:
     missing = sorted(want - got)
     assert not missing, f"also per scene: {missing}"
     return f"per-scene parameters: all {len(want)} named, none of the shared ones"
+
+
+# ------------------------------------------------------------------ chapter 7: the generalisation model
+
+def _loop_cases(rng: np.random.Generator) -> list[list[int]]:
+    """Walks whose revisits fall on every class boundary (gaps 1, 9, 10, 11, 99, 100, 101), revisits
+    measured from the last visit and the first apart, and random walks over few states."""
+    cases = []
+    for gap in (1, 9, 10, 11, 99, 100, 101, 250):
+        cases.append([7] + list(range(100, 100 + gap - 1)) + [7])  # state 7 again after exactly `gap` steps
+    cases.append([5] + list(range(200, 299)) + [5] + list(range(300, 349)) + [5])  # last visit 50 ago, first 150
+    cases.append([4, 4, 4, 9, 4])
+    for n in (30, 150, 400):
+        cases.append(rng.integers(0, 12, n).tolist())
+    return cases
+
+
+def check_loop_labels(fn) -> str:
+    """``fn(states) -> labels``: each step's loop-closure class (Sec. IV-B) from the episode's own memory.
+
+    ``states: list[int]`` one episode's states; a label is 0 (last visit fewer than 10 steps
+    ago), 1 (10 to 100), 2 (more than 100) or 3 (first visit). Compared with
+    :func:`mgvn.generalisation.loop_closure_labels`.
+    """
+    from .generalisation import loop_closure_labels
+
+    cases = _loop_cases(np.random.default_rng(7))
+    for k, states in enumerate(cases):
+        want = loop_closure_labels(states)
+        got = np.asarray(fn(list(states))).reshape(-1)
+        assert len(got) == len(want), f"case {k}: {len(got)} labels for {len(want)} steps"
+        bad = np.flatnonzero(got != want)
+        if len(bad):
+            t = int(bad[0])
+            earlier = [i for i in range(t) if states[i] == states[t]]
+            seen = (f"last seen at step {earlier[-1]} ({t - earlier[-1]} steps before)" if earlier
+                    else "never seen before")
+            raise AssertionError(f"case {k}, step {t}: state {states[t]} is {seen}; got label {int(got[t])}, "
+                                 f"expected {int(want[t])}")
+    return f"loop-closure labels: all {len(cases)} episodes agree with mgvn.generalisation.loop_closure_labels"
+
+
+def check_matching_label(fn) -> str:
+    """``fn(distance) -> label``: the state-target matching class of two states ``distance`` steps apart (Sec. IV-C).
+
+    0 (fewer than 10 steps), 1 (10 to 29), 2 (30 or more). Compared with
+    :func:`mgvn.generalisation.matching_label` at every distance from 0 to 200.
+    """
+    from .generalisation import matching_label
+
+    for d in range(201):
+        got, want = int(fn(d)), matching_label(d)
+        assert got == want, f"distance {d}: got label {got}, expected {want}"
+    return "matching labels: all 201 distances (0 to 200) agree with mgvn.generalisation.matching_label"

@@ -145,3 +145,56 @@ def test_a_checkpointed_run_resumes_to_the_same_length_and_refuses_another_confi
     assert longer.frames == 800 and len(longer.curve) == 1 and longer.curve[0] >= first.curve[0]
     with pytest.raises(ValueError, match="different configuration"):
         gtrain.train(dataclasses.replace(cfg, lr=1e-3), checkpoint=ckpt, progress=False, rooms=tiny_rooms)
+
+
+# ------------------------------------------------------------------ chapter 7's checkers
+
+def _labels_from(gap_of, states):
+    """A labeller built from a per-step gap rule, to write plausible wrong answers compactly."""
+    out = []
+    for t, s in enumerate(states):
+        earlier = [i for i in range(t) if states[i] == s]
+        out.append(gap_of(t, earlier))
+    return out
+
+
+def _boundaries(gap, near_le=False, far_lt=False):
+    if near_le:
+        return 0 if gap <= 10 else 1 if gap <= 100 else 2
+    if far_lt:
+        return 0 if gap < 10 else 1 if gap < 100 else 2
+    return 0 if gap < 10 else 1 if gap <= 100 else 2
+
+
+def test_the_loop_label_checker_accepts_the_reference_and_a_plain_loop():
+    from mgvn.exercises import check_loop_labels
+    from mgvn.generalisation import loop_closure_labels
+
+    assert "agree" in check_loop_labels(loop_closure_labels)
+    assert "agree" in check_loop_labels(
+        lambda st: _labels_from(lambda t, e: 3 if not e else _boundaries(t - e[-1]), st))
+
+
+@pytest.mark.parametrize("wrong", [
+    lambda t, e: 3 if not e else _boundaries(t - e[0]),  # counts from the first visit, not the last
+    lambda t, e: 3 if not e else _boundaries(t - e[-1], near_le=True),  # a gap of 10 as "under 10"
+    lambda t, e: 3 if not e else _boundaries(t - e[-1], far_lt=True),  # a gap of 100 as "over 100"
+    lambda t, e: 3 if not e else _boundaries(t - e[-1] + 1),  # off by one step
+    lambda t, e: 0 if not e else _boundaries(t - e[-1]),  # the paper's numbering mixed up
+], ids=["from-first-visit", "10-is-near", "100-is-far", "off-by-one", "first-visit-class"])
+def test_the_loop_label_checker_rejects_plausible_mistakes(wrong):
+    from mgvn.exercises import check_loop_labels
+
+    with pytest.raises(AssertionError, match="case"):
+        check_loop_labels(lambda st: _labels_from(wrong, st))
+
+
+def test_the_matching_label_checker_accepts_the_reference_and_rejects_boundary_mistakes():
+    from mgvn.exercises import check_matching_label
+    from mgvn.generalisation import matching_label
+
+    assert "agree" in check_matching_label(matching_label)
+    for wrong in (lambda d: 0 if d <= 10 else 1 if d < 30 else 2, lambda d: 0 if d < 10 else 1 if d <= 30 else 2,
+                  lambda d: 0 if d < 10 else 1 if d < 29 else 2, lambda d: 1 if d < 10 else 2 if d < 30 else 3):
+        with pytest.raises(AssertionError, match="distance"):
+            check_matching_label(wrong)
