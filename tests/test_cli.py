@@ -211,6 +211,18 @@ def test_fig7_passes_its_grid_of_several_scenes_to_the_runner(capsys, no_work, t
     assert hasattr(executor, "run_all")
 
 
+def test_fig7_methods_add_the_dqn_baselines(capsys, no_work, tmp_path):
+    rc, _, err = cli(["fig7", "--seeds", "1", "--goals", "2", "--scaling", "--frames", "5000", "--methods", "invdm+mgcl",
+                      "dqn", "dqn+her", "--checkpoint-every", "1000", "--out", str(tmp_path)], capsys)
+    assert rc == 0, err
+    (_, cfgs, _, _, _), = no_work
+    assert sorted((c.method, c.multibranch) for c in cfgs) == [("dqn", False), ("dqn+her", False),
+                                                               ("invdm+mgcl", False), ("invdm+mgcl", True)]
+    assert {c.checkpoint_every for c in cfgs} == {1000}
+    rc, _, err = cli(["fig7", "--methods", "dqn", "--models", "multibranch", "--out", str(tmp_path)], capsys)
+    assert rc == 2 and "no runs" in err, err
+
+
 def test_fig7_warns_that_its_default_frames_are_placeholders(capsys, no_work, tmp_path):
     rc, _, err = cli(["fig7", "--seeds", "1", "--models", "multibranch", "--out", str(tmp_path)], capsys)
     assert rc == 0 and "placeholders" in err, err
