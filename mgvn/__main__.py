@@ -1,4 +1,4 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = ap.add_subparsers(dest="cmd", required=True,
-                            metavar="{train,evaluate,fig6,fig7,diagnose,scene,classroom,budget}")
+                            metavar="{train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--methods", nargs="*", default=None, choices=list(METHODS))
     _add_grid_run_args(g)
     _add_fig7_parser(sub, debug)
+    _add_fig8_parser(sub, debug)
     h = sub.add_parser("diagnose", parents=[debug],
                        help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
@@ -270,6 +271,42 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
                    help=f"methods of the grid (default {FIG7_METHOD}); dqn and dqn+her are single-branch only")
     _add_grid_run_args(g)
+
+
+def frames_per_room_count(text: str) -> int | dict[int, int]:
+    """``--frames`` of fig8: one positive integer for every run, or a JSON object number of rooms -> positive integer."""
+    v = _json_or_none(text)
+    if _is_positive_int(v):
+        return v
+    if isinstance(v, dict) and v and all(k.isdigit() and int(k) > 0 and _is_positive_int(n) for k, n in v.items()):
+        return {int(k): n for k, n in v.items()}
+    raise argparse.ArgumentTypeError(f"expected a positive integer or a JSON object of number of rooms -> positive "
+                                     f"integer (e.g. '{{\"4\": 200000, \"16\": 800000}}'), got {text!r}")
+
+
+def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
+    from .experiments import FIG8_METHODS, FIG8_ROOM_COUNTS
+
+    g = sub.add_parser("fig8", parents=[debug],
+                       help="run (or continue) the Fig. 8 grid: the generalisation models, tested in unseen rooms")
+    g.add_argument("--out", default="results/fig8")
+    g.add_argument("--frames", type=frames_per_room_count, default=None,
+                   help='training frames per run: one number, or JSON per number of rooms, e.g. \'{"4": 200000}\' '
+                        "(default: mgvn.experiments.FIG8_FRAMES, placeholders until a pilot sizes them)")
+    g.add_argument("--rooms", nargs="+", type=positive_int, default=None,
+                   help=f"numbers of training rooms (default {' '.join(map(str, FIG8_ROOM_COUNTS))})")
+    g.add_argument("--methods", nargs="+", default=None, choices=list(FIG8_METHODS))
+    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
+    g.add_argument("--first-seed", type=non_negative_int, default=0,
+                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
+    g.add_argument("--envs", type=positive_int, default=16, help="environments of each run (at least its rooms)")
+    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
+    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
+    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
+    g.add_argument("--checkpoint-every", type=positive_int, default=50_000, help="frames between checkpoints")
+    g.add_argument("--threads", type=non_negative_int, default=0,
+                   help="torch threads of every run (0: all cores); speed only, not part of a run's identity")
+    _add_eval_args(g, "--eval-frames")
 
 
 def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
@@ -445,6 +482,8 @@ def _run(a) -> int:
         print(f"{len(paths)} results in {a.out}")
     elif a.cmd == "fig7":
         _run_fig7(a)
+    elif a.cmd == "fig8":
+        _run_fig8(a)
     elif a.cmd == "diagnose":
         import time
 
@@ -561,6 +600,38 @@ def _run_fig7(a) -> None:
     executor = _make_executor(a)
     if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed
         _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
+    paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
+    print(f"{len(paths)} results in {a.out}")
+
+
+def _run_fig8(a) -> None:
+    from .experiments import (FIG8_FRAMES, FIG8_FRAMES_ARE_PLACEHOLDERS, FIG8_METHODS, FIG8_ROOM_COUNTS, fig8_grid,
+                              run_grid)
+
+    counts = tuple(FIG8_ROOM_COUNTS if a.rooms is None else a.rooms)
+    if a.frames is None:
+        frames = dict(FIG8_FRAMES)
+        missing = [k for k in counts if k not in frames]
+        if missing:
+            raise UsageError(f"--rooms {' '.join(map(str, missing))}: no default frames; give --frames")
+    elif isinstance(a.frames, int):
+        frames = {k: a.frames for k in counts}
+    else:
+        frames = a.frames
+        missing = [k for k in counts if k not in frames]
+        if missing:
+            raise UsageError(f"--frames gives no frames for {', '.join(map(str, missing))} room(s)")
+    if a.envs < max(counts):
+        raise UsageError(f"--envs {a.envs} cannot cover {max(counts)} rooms (each room needs an environment)")
+    _check_out_dir("--out", a.out)
+    cfgs = fig8_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), room_counts=counts,
+                     methods=a.methods or FIG8_METHODS, envs=a.envs, checkpoint_every=a.checkpoint_every,
+                     threads_per_worker=a.threads)
+    if a.executor == "local":
+        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
+    executor = _make_executor(a)
+    if a.frames is None and FIG8_FRAMES_ARE_PLACEHOLDERS:
+        _warn("the default --frames (mgvn.experiments.FIG8_FRAMES) are placeholders until a pilot sizes them")
     paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
     print(f"{len(paths)} results in {a.out}")
 

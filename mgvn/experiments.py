@@ -1,4 +1,4 @@
-"""The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7).
+"""The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7, Fig. 8).
 
 Each (configuration, seed) run writes its own JSON result file: the learning
 curve (episodes per 2000 frames against frames), the final evaluation of the
@@ -524,4 +524,126 @@ def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
                                          f"per oracle drops by at most {MARGIN:.0%} ({k_goals} goals per scene)",
                  "measured": "; ".join(notes) or "needs the scaling study (one scene and more, 4 goals each)",
                  "verdict": verdict(w, n), "wins": w, "cells": n})
+    return rows
+
+
+# ------------------------------------------------------------------ Fig. 8: generalisation to unseen rooms
+
+def _gen():
+    from .generalisation import train as gen  # imported here: the features need their backbone packages only then
+
+    return gen
+
+
+FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
+FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
+# Training frames per run by number of training rooms (see results/fig8/README.md once a pilot sizes them).
+FIG8_FRAMES = {k: 50_000 * k for k in FIG8_ROOM_COUNTS}
+FIG8_FRAMES_ARE_PLACEHOLDERS = True
+FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
+NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
+
+
+def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
+              room_counts: Sequence[int] = FIG8_ROOM_COUNTS, methods: Sequence[str] = FIG8_METHODS, **overrides) -> list:
+    """The configurations of Fig. 8 (Sec. V-D): every model of ``methods`` on each number of training rooms.
+
+    ``frames`` maps a number of rooms to training frames per run (default :data:`FIG8_FRAMES`);
+    ``overrides`` set any other :class:`~mgvn.generalisation.train.GeneralisationConfig` field.
+    Seeds are outermost, so a grid cut short still has every cell for its first seeds.
+    """
+    gen = _gen()
+    frames = dict(FIG8_FRAMES if frames is None else frames)
+    unknown = [m for m in methods if m not in gen.METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(gen.METHODS)})")
+    missing = sorted(set(room_counts) - set(frames))
+    if missing:
+        raise ValueError(f"frames gives no training frames for {missing} room(s) (it gives {sorted(frames)})")
+    out = []
+    for seed in seeds:
+        for k in room_counts:
+            for m in methods:
+                out.append(gen.GeneralisationConfig(method=m, rooms=int(k), seed=seed, total_frames=int(frames[k]),
+                                                    **overrides).validate())
+    return out
+
+
+def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
+    """``(rooms, method) -> {"success": (mean, std, n), "random": mean, "oracle": mean}`` over seeds (held-out rooms)."""
+    groups: dict = {}
+    for r in results:
+        ev = r.get("held_out_eval")
+        if not ev:
+            continue
+        groups.setdefault((int(r["config"]["rooms"]), r["config"]["method"]), []).append(ev)
+    out = {}
+    for key, evs in groups.items():
+        s = [e[policy]["success_rate"] for e in evs]
+        out[key] = {"success": (float(np.mean(s)), _std(s), len(s)),
+                    "random": float(np.mean([e["random"]["success_rate"] for e in evs])),
+                    "oracle": float(np.mean([e["oracle"]["success_rate"] for e in evs]))}
+    return out
+
+
+def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict]:
+    """C8 cell by cell (room counts) from stored results, on the held-out rooms' success rate.
+
+    - C8a: A3C and A3C+InvDM stay near random (within :data:`NEAR_RANDOM` of the random walk);
+    - C8b / C8c: A3C+Loop / A3C+Mapper beat A3C by more than :data:`NEAR_RANDOM`;
+    - C8d: A3C+Loop+Mapper beats every other model by more than :data:`NEAR_RANDOM`.
+    """
+    cells = fig8_cells(results, policy)
+    counts = sorted({k for k, _ in cells})
+
+    def verdict(w, n):
+        return "not measured" if n == 0 else ("holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})"))
+
+    def s(k, m):
+        c = cells.get((k, m))
+        return None if c is None else c["success"][0]
+
+    rows = []
+    w = n = 0
+    notes = []
+    for k in counts:
+        for m in ("gen-a3c", "gen-a3c+invdm"):
+            if s(k, m) is None:
+                continue
+            n += 1
+            gap = s(k, m) - cells[(k, m)]["random"]
+            w += abs(gap) <= NEAR_RANDOM
+            notes.append(f"{k} rooms {m[4:]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
+    rows.append({"claim": "C8a", "text": f"A3C and A3C+InvDM stay near random (within {NEAR_RANDOM * 100:.0f} points)",
+                 "measured": "; ".join(notes) or "needs gen-a3c or gen-a3c+invdm runs", "verdict": verdict(w, n),
+                 "wins": w, "cells": n})
+    for cid, m in (("C8b", "gen-a3c+loop"), ("C8c", "gen-a3c+mapper")):
+        w = n = 0
+        notes = []
+        for k in counts:
+            if s(k, m) is None or s(k, "gen-a3c") is None:
+                continue
+            n += 1
+            gap = s(k, m) - s(k, "gen-a3c")
+            w += gap > NEAR_RANDOM
+            notes.append(f"{k} rooms: {s(k, m):.1%} vs {s(k, 'gen-a3c'):.1%}")
+        rows.append({"claim": cid, "text": f"A3C+{m[8:].capitalize()} beats A3C at every room count (by more than "
+                                         f"{NEAR_RANDOM * 100:.0f} points)",
+                     "measured": "; ".join(notes) or f"needs {m} and gen-a3c runs", "verdict": verdict(w, n),
+                     "wins": w, "cells": n})
+    w = n = 0
+    notes = []
+    for k in counts:
+        best = s(k, "gen-a3c+loop+mapper")
+        others = {m: s(k, m) for m in FIG8_METHODS[:-1] if s(k, m) is not None}
+        if best is None or not others:
+            continue
+        n += 1
+        runner_up = max(others, key=others.get)
+        w += best - others[runner_up] > NEAR_RANDOM
+        notes.append(f"{k} rooms: {best:.1%} vs {runner_up[4:]} {others[runner_up]:.1%}")
+    rows.append({"claim": "C8d", "text": "A3C+Loop+Mapper is best at every room count (by more than "
+                                       f"{NEAR_RANDOM * 100:.0f} points)",
+                 "measured": "; ".join(notes) or "needs gen-a3c+loop+mapper and another model", "verdict": verdict(w, n),
+                 "wins": w, "cells": n})
     return rows

@@ -130,6 +130,11 @@ class LearnerSpec:
     """``health(net, observations, goals, branch) -> dict`` written as ``feature_health``, or None."""
     network: Callable | None = None
     """``network(cfg) -> nn.Module``: an untrained network of the run's shape, to load a checkpoint's ``model`` into."""
+    name_of: Callable | None = None
+    """``name_of(cfg) -> str``: the run's name, for a learner whose runs are not named by scene (default: :func:`run_name`'s)."""
+    held_out: Callable | None = None
+    """``held_out(result: TrainResult) -> dict`` written as ``held_out_eval``: the trained agent where it never
+    trained (Fig. 8's test rooms), beside the evaluation in its training scenes; or None."""
 
 
 LEARNERS: dict[str, LearnerSpec] = {}
@@ -170,7 +175,11 @@ def learner_of(payload: dict) -> LearnerSpec:
 
 def run_name(cfg) -> str:
     """``Bathroom-s0_2goals_a3c_seed0``; with several scenes
-    ``Bathroom+Bedroom-s0_4goals_invdm+mgcl_multibranch_seed0`` (or ``_single-branch_``)."""
+    ``Bathroom+Bedroom-s0_4goals_invdm+mgcl_multibranch_seed0`` (or ``_single-branch_``); a learner
+    may name its runs itself (:attr:`LearnerSpec.name_of`)."""
+    spec = learner_for(cfg)
+    if spec.name_of is not None:
+        return spec.name_of(cfg)
     if cfg.scenes is not None:
         model = "multibranch" if cfg.multibranch else "single-branch"
         return f"{'+'.join(cfg.scenes)}-s{cfg.scene_seed}_{cfg.num_goals}goals_{cfg.method}_{model}_seed{cfg.seed}"
@@ -674,6 +683,8 @@ def attempt_run(cfg, out_dir: str | Path, eval_frames: int = DEFAULT_EVAL_FRAMES
                    "frames": res.frames, "train_wall_time_s": res.wall_time, "wall_time_s": time.time() - t0,
                    "final_eval": evaluation, "train_stats": stats, **multi,
                    "feature_health": health, "provenance": provenance()}
+        if spec.held_out is not None:
+            payload["held_out_eval"] = spec.held_out(res)
         claim.check()
         _write_json_atomic(path, payload)
         if ckpt.exists():
@@ -1044,4 +1055,13 @@ def _register_baselines() -> None:
                                  dqn.identity_without_unused_fields, network=lambda cfg: dqn.GoalQNetwork()))
 
 
+def _register_generalisation() -> None:
+    from .generalisation import train as gen
+
+    register_learner(LearnerSpec("generalisation", gen.GeneralisationConfig, tuple(gen.METHODS), gen.train,
+                                 gen.FeaturePolicy.make, network=gen.network, name_of=gen.run_name,
+                                 held_out=gen.held_out_eval))
+
+
 _register_baselines()
+_register_generalisation()

@@ -320,3 +320,25 @@ def test_gradient_trace_needs_one_synchronous_learner_and_unknown_update_is_refu
     rc, _, err = cli(["fig6", "--invdm-update", "summed"], capsys)
     assert rc == 2 and "invalid choice: 'summed'" in err
     assert no_work == []
+
+
+def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no_work, tmp_path):
+    rc, _, err = cli(["fig8", "--seeds", "2", "--rooms", "4", "8", "--methods", "gen-a3c", "gen-a3c+loop+mapper",
+                      "--frames", '{"4": 3000, "8": 6000}', "--eval-frames", "700", "--out", str(tmp_path)], capsys)
+    assert rc == 0, err
+    (_, cfgs, _, eval_frames, _), = no_work
+    assert sorted((c.rooms, c.method, c.seed, c.total_frames) for c in cfgs) == sorted(
+        (k, m, s, 3000 * k // 4) for k in (4, 8) for m in ("gen-a3c", "gen-a3c+loop+mapper") for s in (0, 1))
+    assert eval_frames == 700
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--rooms", "16", "--envs", "8"], "cannot cover 16 rooms"),
+    (["--frames", '{"4": 1000}', "--rooms", "4", "8"], "no frames for 8"),
+    (["--frames", '{"four": 1000}'], "number of rooms"),
+    (["--methods", "a3c"], "invalid choice"),
+])
+def test_fig8_refuses_bad_arguments_in_one_line(args, message, capsys, no_work, tmp_path):
+    rc, _, err = cli(["fig8", "--out", str(tmp_path), *args], capsys)
+    assert rc == 2 and message in err, err
+    assert no_work == []

@@ -198,3 +198,46 @@ def test_the_matching_label_checker_accepts_the_reference_and_rejects_boundary_m
                   lambda d: 0 if d < 10 else 1 if d < 29 else 2, lambda d: 1 if d < 10 else 2 if d < 30 else 3):
         with pytest.raises(AssertionError, match="distance"):
             check_matching_label(wrong)
+
+
+# ------------------------------------------------------------------ through the grid runner
+
+def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_path, monkeypatch):
+    import json
+
+    from mgvn.experiments import fig8_claims, fig8_grid, load_results
+    from mgvn.runner import attempt_run
+
+    monkeypatch.setattr(gtrain, "held_out_rooms", lambda: ("Bathroom-100",))  # one held-out room keeps it short
+    cfg, = fig8_grid({1: 400}, seeds=[0], room_counts=[1], methods=["gen-a3c+loop"], envs=2, test_episodes_per_goal=2)
+    first = attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)
+    assert first["status"] == "trained" and first["run"] == "rooms1_5goals_gen-a3c+loop_seed0"
+    payload = json.loads((tmp_path / f"{first['run']}.json").read_text())
+    assert payload["learner"] == "generalisation" and payload["frames"] == 400
+    held = payload["held_out_eval"]
+    assert held["rooms"] == ["Bathroom-100"] and held["max_steps"] == gtrain.TEST_MAX_STEPS
+    assert held["oracle"]["success_rate"] == 1.0 and 0 <= held["sampling"]["success_rate"] <= 1
+    assert payload["scenes"] == ["Bathroom-0"] and (tmp_path / "checkpoints" / f"{first['run']}.final.pt").exists()
+    assert attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)["status"] == "done"  # skipped
+    (c8a, *_), = [fig8_claims(load_results(tmp_path))]
+    assert c8a["cells"] == 0  # gen-a3c+loop alone measures no C8a cell
+
+
+def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
+    from mgvn.experiments import fig8_claims
+
+    def result(rooms, method, seed, sampling, random=0.13):
+        return {"config": {"rooms": rooms, "method": method}, "seed": seed,
+                "held_out_eval": {"sampling": {"success_rate": sampling}, "random": {"success_rate": random},
+                                  "oracle": {"success_rate": 1.0}}}
+
+    rs = []
+    for seed, jitter in enumerate((0.0, 0.02)):
+        rs += [result(4, "gen-a3c", seed, 0.14 + jitter), result(4, "gen-a3c+loop+mapper", seed, 0.40 + jitter),
+               result(8, "gen-a3c", seed, 0.30 + jitter), result(8, "gen-a3c+loop+mapper", seed, 0.33 + jitter),
+               result(4, "gen-a3c+loop", seed, 0.25), result(8, "gen-a3c+loop", seed, 0.45)]
+    claims = {c["claim"]: c for c in fig8_claims(rs)}
+    assert claims["C8a"]["verdict"] == "partly (1/2)"  # 15% at 4 rooms is near 13%; 31% at 8 is not
+    assert claims["C8b"]["verdict"] == "holds"  # loop beats a3c by > 5 points at 4 and 8 rooms
+    assert claims["C8c"]["verdict"] == "not measured"
+    assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)

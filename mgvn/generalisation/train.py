@@ -199,6 +199,18 @@ def room_set(cfg: GeneralisationConfig, rooms: Sequence[SceneGraph] | None = Non
     return scene_set, feats, goals
 
 
+def run_name(cfg: GeneralisationConfig) -> str:
+    """``rooms4_5goals_gen-a3c+loop+mapper_seed0``: the grid runner's name of the run."""
+    return f"rooms{cfg.rooms}_{cfg.num_goals}goals_{cfg.method}_seed{cfg.seed}"
+
+
+def held_out_eval(result: TrainResult) -> dict:
+    """:func:`held_out_success` of a finished run with its configuration's targets and episodes (the runner's hook)."""
+    cfg = result.config
+    return held_out_success(result.net, num_goals=cfg.num_goals, goal_seed=cfg.goal_seed,
+                            episodes_per_goal=cfg.test_episodes_per_goal)
+
+
 def network(cfg: GeneralisationConfig) -> GeneralisationNet:
     net = build_variant(cfg.model, feature_dim=BACKBONES[cfg.backbone].dim)
     net.backbone = cfg.backbone
@@ -368,6 +380,7 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
     n_updates = 0
 
     def save():
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
         save_checkpoint(ckpt, {"model": net.state_dict(), "square_avg": square_avg[0], "aux_square_avg": square_avg[1],
                                "config": json.dumps(dataclasses.asdict(cfg)), "frames": frames, "curve": curve,
                                "scene_curves": scene_curves, "stats": json.dumps(stats),
