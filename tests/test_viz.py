@@ -396,3 +396,29 @@ def test_learning_curve_band_is_the_sample_std_over_seeds_and_styles_apply_per_l
     assert np.isclose(band.max(), (mean + want).max()) and np.isclose(band.min(), (mean - want).min())
     live, stored = ax.get_lines()[:2]
     assert live.get_linestyle() == "-" and stored.get_linestyle() == ":" and stored.get_color() == "k"
+
+
+def test_step_marks_colour_each_step_by_its_label_and_stack_revisits(bathroom, monkeypatch):
+    from mgvn.viz import meshcat_scene
+    from mgvn.viz.meshcat_scene import RoomView
+
+    seen = {}
+    real = meshcat_scene._box_mesh
+
+    def capture(boxes, colors=None):
+        seen["boxes"], seen["colors"] = [np.asarray(b) for b in boxes], colors
+        return real(boxes, colors)
+
+    monkeypatch.setattr(meshcat_scene, "_box_mesh", capture)
+    s0 = 0
+    turn = int(bathroom.transitions[s0, 1])  # same cell, another heading
+    states, labels = [s0, turn, s0, s0], [3, 3, 0, 0]
+    palette = [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0.5, 0.5, 0.5)]
+    view = RoomView(bathroom)
+    view.add_step_marks("walk", states, labels, palette)
+    lo = np.array([b[0] for b in seen["boxes"]])
+    assert len(lo) == 4 and seen["colors"] == [palette[c] for c in labels]
+    assert lo[2, 2] > lo[0, 2] and lo[3, 2] > lo[2, 2]  # the pose visited three times stacks three blocks
+    assert lo[1, 2] == lo[0, 2] and not np.allclose(lo[1, :2], lo[0, :2])  # another heading: beside, not on top
+    with pytest.raises(ValueError, match="one length"):
+        view.add_step_marks("bad", states, labels[:-1], palette)

@@ -385,6 +385,29 @@ class RoomView:
                 frame.set_transform(_pose_matrix(x, y, unwrapped))
         self.vis.set_animation(anim, play=True, repetitions=10_000)
 
+    def add_step_marks(self, name: str, states: Sequence[int], labels: Sequence[int], colors: Sequence,
+                       size: float = 0.09) -> None:
+        """One small block per step of an episode, coloured ``colors[labels[t]]`` (e.g. its loop-closure class).
+
+        A step's block sits on its cell, pushed towards its heading, so the four headings of a
+        cell stay apart; a pose visited again stacks its blocks upwards, one per visit.
+        """
+        sc = self._require_graph()
+        states, labels = np.asarray(states, dtype=np.int64), np.asarray(labels, dtype=np.int64)
+        if states.shape != labels.shape or states.ndim != 1:
+            raise ValueError(f"states and labels must be 1-D and of one length, got {states.shape} and {labels.shape}")
+        visits: dict[int, int] = {}
+        boxes, cols = [], []
+        for s, c in zip(states.tolist(), labels.tolist()):
+            x, y, h = self._pose(s)
+            dx, dy = np.sin(np.pi / 2 * h) * 0.22, np.cos(np.pi / 2 * h) * 0.22  # heading 0 looks along +y
+            z = 0.01 + 1.2 * size * visits.get(s, 0)
+            visits[s] = visits.get(s, 0) + 1
+            boxes.append(((x + dx - size / 2, y + dy - size / 2, z), (x + dx + size / 2, y + dy + size / 2, z + size)))
+            cols.append(colors[c])
+        self.vis["marks"][name].set_object(_box_mesh(boxes, cols),
+                                           g.MeshBasicMaterial(color=0xFFFFFF, vertexColors=True))
+
     def add_cell_map(self, values: np.ndarray, name: str = "value_map", cmap: str = "viridis",
                      vmin: float | None = None, vmax: float | None = None) -> None:
         """Colour every free cell by ``values`` ``(C,)``, one per cell of ``scene.cells[::4]`` (NaN: left out)."""
