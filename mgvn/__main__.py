@@ -1,4 +1,4 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
@@ -182,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = ap.add_subparsers(dest="cmd", required=True,
-                            metavar="{train,evaluate,fig6,fig7,diagnose,scene,classroom,budget}")
+                            metavar="{train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -202,6 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--methods", nargs="*", default=None, choices=list(METHODS))
     _add_grid_run_args(g)
     _add_fig7_parser(sub, debug)
+    _add_fig8_parser(sub, debug)
     h = sub.add_parser("diagnose", parents=[debug],
                        help="train one agent and trace its features' health (one JSON file)")
     _add_config_args(h)
@@ -252,7 +253,7 @@ def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
 
 
 def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG7_GOALS, FIG7_MODELS, FIG7_SCALING
+    from .experiments import FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
 
     g = sub.add_parser("fig7", parents=[debug],
                        help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
@@ -267,7 +268,45 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
                    help=f"numbers of scenes of the scaling study, 4 goals each (default "
                         f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
     g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
+    g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
+                   help=f"methods of the grid (default {FIG7_METHOD}); dqn and dqn+her are single-branch only")
     _add_grid_run_args(g)
+
+
+def frames_per_room_count(text: str) -> int | dict[int, int]:
+    """``--frames`` of fig8: one positive integer for every run, or a JSON object number of rooms -> positive integer."""
+    v = _json_or_none(text)
+    if _is_positive_int(v):
+        return v
+    if isinstance(v, dict) and v and all(k.isdigit() and int(k) > 0 and _is_positive_int(n) for k, n in v.items()):
+        return {int(k): n for k, n in v.items()}
+    raise argparse.ArgumentTypeError(f"expected a positive integer or a JSON object of number of rooms -> positive "
+                                     f"integer (e.g. '{{\"4\": 200000, \"16\": 800000}}'), got {text!r}")
+
+
+def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
+    from .experiments import FIG8_METHODS, FIG8_ROOM_COUNTS
+
+    g = sub.add_parser("fig8", parents=[debug],
+                       help="run (or continue) the Fig. 8 grid: the generalisation models, tested in unseen rooms")
+    g.add_argument("--out", default="results/fig8")
+    g.add_argument("--frames", type=frames_per_room_count, default=None,
+                   help='training frames per run: one number, or JSON per number of rooms, e.g. \'{"4": 200000}\' '
+                        "(default: mgvn.experiments.FIG8_FRAMES, placeholders until a pilot sizes them)")
+    g.add_argument("--rooms", nargs="+", type=positive_int, default=None,
+                   help=f"numbers of training rooms (default {' '.join(map(str, FIG8_ROOM_COUNTS))})")
+    g.add_argument("--methods", nargs="+", default=None, choices=list(FIG8_METHODS))
+    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
+    g.add_argument("--first-seed", type=non_negative_int, default=0,
+                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
+    g.add_argument("--envs", type=positive_int, default=16, help="environments of each run (at least its rooms)")
+    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
+    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
+    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
+    g.add_argument("--checkpoint-every", type=positive_int, default=50_000, help="frames between checkpoints")
+    g.add_argument("--threads", type=non_negative_int, default=0,
+                   help="torch threads of every run (0: all cores); speed only, not part of a run's identity")
+    _add_eval_args(g, "--eval-frames")
 
 
 def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
@@ -375,21 +414,21 @@ def _run(a) -> int:
         print(f"wrote {path}")
         print(json.dumps(r["final_eval"], indent=1))
     elif a.cmd == "evaluate":
-        from .a3c import A3CConfig
         from .envs import resolve_goals
         from .evaluation import read_checkpoint
         from .experiments import _finite, evaluate_policy
-        from .nets import MultigoalNet
+        from .runner import learner_of
 
         if a.scene_file is not None and not Path(a.scene_file).is_file():
             raise UsageError(f"--scene-file {a.scene_file}: no such file")
         d = read_checkpoint(a.checkpoint)
-        fields = {f.name for f in dataclasses.fields(A3CConfig)}
+        spec = learner_of({"config": d["config"]})  # the learner whose method the checkpoint names (A3C if none)
+        fields = {f.name for f in dataclasses.fields(spec.config_type)}
         raw = {k: v for k, v in d["config"].items() if k in fields}
         raw["goals"] = tuple(raw["goals"]) if raw.get("goals") else None
         try:
-            cfg = A3CConfig(**raw)
-            net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
+            cfg = spec.config_type(**raw)
+            net = spec.network(cfg)
             net.load_state_dict(d["model"])
         except (TypeError, ValueError, RuntimeError) as e:
             raise UsageError(f"{a.checkpoint}: not a checkpoint of this mgvn's network "
@@ -403,13 +442,14 @@ def _run(a) -> int:
             scenes = [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
             goals = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scenes]
             _check_evaluation(a.frames, a.episodes_per_goal, cfg.num_goals, max(sc.num_states for sc in scenes))
-            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal)
+            overall, per_scene = evaluate_scenes(net, scenes, goals, a.frames, a.episodes_per_goal, policy=spec.policy)
             print(json.dumps(_finite({"overall": overall, "per_scene": per_scene}), indent=1))
             return 0
         scene = _checkpoint_scene(cfg, a.checkpoint, a.scene_file)
         goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
         _check_evaluation(a.frames, a.episodes_per_goal, len(goals), scene.num_states)
-        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal)), indent=1))
+        print(json.dumps(_finite(evaluate_policy(net, scene, goals, a.frames, a.episodes_per_goal, policy=spec.policy)),
+                         indent=1))
     elif a.cmd == "fig6":
         from .experiments import FIG6_GOALS, FIG6_SCENES, fig6_grid, run_grid
         from .scenes.graph import load_scene
@@ -442,6 +482,8 @@ def _run(a) -> int:
         print(f"{len(paths)} results in {a.out}")
     elif a.cmd == "fig7":
         _run_fig7(a)
+    elif a.cmd == "fig8":
+        _run_fig8(a)
     elif a.cmd == "diagnose":
         import time
 
@@ -506,8 +548,9 @@ def _run(a) -> int:
 
 
 def _run_fig7(a) -> None:
-    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_MODELS, FIG7_SCALING,
-                              FIG7_SCENES, fig7_grid, run_grid)
+    from .a3c import A3CConfig
+    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
+                              FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid)
     from .scenes.graph import load_scene
 
     goal_counts = FIG7_GOALS if a.goals is None else tuple(a.goals)
@@ -539,7 +582,9 @@ def _run_fig7(a) -> None:
                          f"{max(counts)} scenes (each scene needs at least one environment)")
     cfgs = fig7_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), goal_counts=goal_counts,
                      scaling=scaling, models=a.models or tuple(FIG7_MODELS), num_workers=a.workers,
-                     envs_per_worker=a.envs_per_worker, **kw)
+                     envs_per_worker=a.envs_per_worker, methods=a.methods or (FIG7_METHOD,), **kw)
+    if not cfgs:
+        raise UsageError("the grid has no runs (dqn and dqn+her need the single-branch model in --models)")
     used = sorted({s for c in cfgs for s in c.scenes})
     for s in used:  # every goal count must fit every room, before the first run trains
         cands = len(load_scene(s, 0).goal_candidates)
@@ -547,12 +592,46 @@ def _run_fig7(a) -> None:
         if too_many:
             raise UsageError(f"--goals {' '.join(map(str, too_many))}: {s} has only {cands} goal candidates")
     if a.executor == "local":  # a Ray cluster's nodes are not this machine
-        biggest = max(cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
-        _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
+        a3c_cfgs = [c for c in cfgs if isinstance(c, A3CConfig)]  # the resource model is A3C's
+        if a3c_cfgs:
+            biggest = max(a3c_cfgs, key=lambda c: (len(c.scenes), c.total_frames, c.num_goals))
+            _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
     executor = _make_executor(a)
     if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed
         _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
+    paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
+    print(f"{len(paths)} results in {a.out}")
+
+
+def _run_fig8(a) -> None:
+    from .experiments import (FIG8_FRAMES, FIG8_FRAMES_ARE_PLACEHOLDERS, FIG8_METHODS, FIG8_ROOM_COUNTS, fig8_grid,
+                              run_grid)
+
+    counts = tuple(FIG8_ROOM_COUNTS if a.rooms is None else a.rooms)
+    if a.frames is None:
+        frames = dict(FIG8_FRAMES)
+        missing = [k for k in counts if k not in frames]
+        if missing:
+            raise UsageError(f"--rooms {' '.join(map(str, missing))}: no default frames; give --frames")
+    elif isinstance(a.frames, int):
+        frames = {k: a.frames for k in counts}
+    else:
+        frames = a.frames
+        missing = [k for k in counts if k not in frames]
+        if missing:
+            raise UsageError(f"--frames gives no frames for {', '.join(map(str, missing))} room(s)")
+    if a.envs < max(counts):
+        raise UsageError(f"--envs {a.envs} cannot cover {max(counts)} rooms (each room needs an environment)")
+    _check_out_dir("--out", a.out)
+    cfgs = fig8_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), room_counts=counts,
+                     methods=a.methods or FIG8_METHODS, envs=a.envs, checkpoint_every=a.checkpoint_every,
+                     threads_per_worker=a.threads)
+    if a.executor == "local":
+        _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
+    executor = _make_executor(a)
+    if a.frames is None and FIG8_FRAMES_ARE_PLACEHOLDERS:
+        _warn("the default --frames (mgvn.experiments.FIG8_FRAMES) are placeholders until a pilot sizes them")
     paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
     print(f"{len(paths)} results in {a.out}")
 

@@ -1,4 +1,4 @@
-"""The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7).
+"""The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7, Fig. 8).
 
 Each (configuration, seed) run writes its own JSON result file: the learning
 curve (episodes per 2000 frames against frames), the final evaluation of the
@@ -13,6 +13,7 @@ output folder.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -333,6 +334,10 @@ FIG7_SCALING = (1, 2, 3, 4)  # numbers of scenes in the scaling study, 4 goals p
 FIG7_SCALING_GOALS = 4
 FIG7_METHOD = "invdm+mgcl"
 FIG7_MODELS = {"single-branch": False, "multibranch": True}  # name -> A3CConfig.multibranch
+# The methods fig7_grid can list: the paper's InvDM+MgCl, its A3C baseline, and the DQN baselines
+# (mgvn.baselines.dqn; one network for every scene, so single-branch only).
+FIG7_METHODS = ("invdm+mgcl", "a3c", "dqn", "dqn+her")
+FIG7_SINGLE_BRANCH_ONLY = ("dqn", "dqn+her")
 # PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
 # that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
 # Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
@@ -344,8 +349,8 @@ FIG7_FRAMES_ARE_PLACEHOLDERS = True
 def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
               goal_counts: Sequence[int] = FIG7_GOALS, scaling: Sequence[int] = FIG7_SCALING,
               models: Sequence[str] = tuple(FIG7_MODELS), scenes: Sequence[str] = FIG7_SCENES,
-              **overrides) -> list[A3CConfig]:
-    """The configurations of Fig. 7 (Sec. V-C): one InvDM+MgCl agent in several scenes at once.
+              methods: Sequence[str] = (FIG7_METHOD,), **overrides) -> list:
+    """The configurations of Fig. 7 (Sec. V-C): one agent in several scenes at once, InvDM+MgCl by default.
 
     Two parts, each for every model of ``models`` (``single-branch``, ``multibranch``) and seed:
 
@@ -359,7 +364,19 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     ``frames`` maps the number of scenes to training frames per run (default
     :data:`FIG7_FRAMES`, placeholders until a pilot sizes them); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
+
+    ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method is an :class:`A3CConfig`;
+    ``dqn`` and ``dqn+her`` are :class:`~mgvn.baselines.dqn.DQNConfig` runs, single-branch only
+    (listed once for the ``single-branch`` model, and only when it is among ``models``), with one
+    environment per scene, taking those ``overrides`` that are DQNConfig fields.
     """
+    from .baselines.dqn import DQNConfig
+
+    unknown = [m for m in methods if m not in FIG7_METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(FIG7_METHODS)})")
+    dqn_fields = {f.name for f in dataclasses.fields(DQNConfig)}
+    dqn_overrides = {k: v for k, v in overrides.items() if k in dqn_fields}
     frames = dict(FIG7_FRAMES if frames is None else frames)
     unknown = [m for m in models if m not in FIG7_MODELS]
     if unknown:
@@ -374,16 +391,23 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     out, seen = [], set()
     for seed in seeds:  # seeds outermost: a grid cut short still has every cell for the first seeds
         for sc, k in parts:
-            for model in models:
-                multibranch = FIG7_MODELS[model] and len(sc) > 1
-                key = (sc, k, multibranch, seed)
-                if key in seen:
-                    continue
-                seen.add(key)
-                cfg = A3CConfig(scenes=sc, num_goals=k, method=FIG7_METHOD, multibranch=multibranch, seed=seed,
-                                total_frames=int(frames[len(sc)]), **overrides)
-                cfg.validate()
-                out.append(cfg)
+            for method in methods:
+                for model in models:
+                    multibranch = FIG7_MODELS[model] and len(sc) > 1
+                    if method in FIG7_SINGLE_BRANCH_ONLY and FIG7_MODELS[model]:
+                        continue
+                    key = (sc, k, method, multibranch, seed)
+                    if key in seen:
+                        continue
+                    seen.add(key)
+                    if method in FIG7_SINGLE_BRANCH_ONLY:
+                        cfg = DQNConfig(scenes=sc, num_goals=k, method=method, seed=seed, num_envs=len(sc),
+                                        total_frames=int(frames[len(sc)]), **dqn_overrides)
+                    else:
+                        cfg = A3CConfig(scenes=sc, num_goals=k, method=method, multibranch=multibranch, seed=seed,
+                                        total_frames=int(frames[len(sc)]), **overrides)
+                    cfg.validate()
+                    out.append(cfg)
     return out
 
 
@@ -392,15 +416,15 @@ def _fig7_cell(result: dict) -> tuple[tuple[str, ...], int, str]:
     return tuple(c["scenes"]), int(c["num_goals"]), "multibranch" if c.get("multibranch") else "single-branch"
 
 
-def fig7_cells(results: Sequence[dict]) -> dict:
+def fig7_cells(results: Sequence[dict], method: str = FIG7_METHOD) -> dict:
     """``(scenes, goals per scene, model) -> {"final": (mean, std, n), "mean": (...), "oracle": ...}`` over seeds.
 
-    Only results with several scenes' fields (``config["scenes"]``) count. A one-scene run
-    is the cell of both models (the two networks coincide there, see :func:`fig7_grid`).
+    Only results of ``method`` with several scenes' fields (``config["scenes"]``) count. A
+    one-scene run is the cell of both models (the two networks coincide there, see :func:`fig7_grid`).
     """
     groups: dict = {}
     for r in results:
-        if not r.get("config", {}).get("scenes"):
+        if not r.get("config", {}).get("scenes") or r["config"].get("method", FIG7_METHOD) != method:
             continue
         sc, k, model = _fig7_cell(r)
         for m in (FIG7_MODELS if len(sc) == 1 else (model,)):
@@ -409,16 +433,17 @@ def fig7_cells(results: Sequence[dict]) -> dict:
 
 
 def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, smooth: int = 5,
-                scene: str | None = None) -> dict:
+                scene: str | None = None, method: str = FIG7_METHOD) -> dict:
     """``model -> (frames (T,), curves (S, T))`` for one Fig. 7 panel, truncated to the shortest run.
 
     ``scene=None``: the overall curve (episodes per 2000 frames over all scenes' goals, the
     paper's metric); a scene's name: the episodes of that scene's environments in the same
-    2000-frame windows of the run (the scene curves add up to the overall one).
+    2000-frame windows of the run (the scene curves add up to the overall one). Only the
+    results of ``method`` count.
     """
     out = {}
     for model in FIG7_MODELS:
-        rs = [r for r in results if r.get("config", {}).get("scenes")
+        rs = [r for r in results if r.get("config", {}).get("scenes") and r["config"].get("method", FIG7_METHOD) == method
               and _fig7_cell(r)[:2] == (tuple(scenes), num_goals)
               and (_fig7_cell(r)[2] == model or len(scenes) == 1)]
         if not rs:
@@ -499,4 +524,126 @@ def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
                                          f"per oracle drops by at most {MARGIN:.0%} ({k_goals} goals per scene)",
                  "measured": "; ".join(notes) or "needs the scaling study (one scene and more, 4 goals each)",
                  "verdict": verdict(w, n), "wins": w, "cells": n})
+    return rows
+
+
+# ------------------------------------------------------------------ Fig. 8: generalisation to unseen rooms
+
+def _gen():
+    from .generalisation import train as gen  # imported here: the features need their backbone packages only then
+
+    return gen
+
+
+FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
+FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
+# Training frames per run by number of training rooms (see results/fig8/README.md once a pilot sizes them).
+FIG8_FRAMES = {k: 50_000 * k for k in FIG8_ROOM_COUNTS}
+FIG8_FRAMES_ARE_PLACEHOLDERS = True
+FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
+NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
+
+
+def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
+              room_counts: Sequence[int] = FIG8_ROOM_COUNTS, methods: Sequence[str] = FIG8_METHODS, **overrides) -> list:
+    """The configurations of Fig. 8 (Sec. V-D): every model of ``methods`` on each number of training rooms.
+
+    ``frames`` maps a number of rooms to training frames per run (default :data:`FIG8_FRAMES`);
+    ``overrides`` set any other :class:`~mgvn.generalisation.train.GeneralisationConfig` field.
+    Seeds are outermost, so a grid cut short still has every cell for its first seeds.
+    """
+    gen = _gen()
+    frames = dict(FIG8_FRAMES if frames is None else frames)
+    unknown = [m for m in methods if m not in gen.METHODS]
+    if unknown:
+        raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(gen.METHODS)})")
+    missing = sorted(set(room_counts) - set(frames))
+    if missing:
+        raise ValueError(f"frames gives no training frames for {missing} room(s) (it gives {sorted(frames)})")
+    out = []
+    for seed in seeds:
+        for k in room_counts:
+            for m in methods:
+                out.append(gen.GeneralisationConfig(method=m, rooms=int(k), seed=seed, total_frames=int(frames[k]),
+                                                    **overrides).validate())
+    return out
+
+
+def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
+    """``(rooms, method) -> {"success": (mean, std, n), "random": mean, "oracle": mean}`` over seeds (held-out rooms)."""
+    groups: dict = {}
+    for r in results:
+        ev = r.get("held_out_eval")
+        if not ev:
+            continue
+        groups.setdefault((int(r["config"]["rooms"]), r["config"]["method"]), []).append(ev)
+    out = {}
+    for key, evs in groups.items():
+        s = [e[policy]["success_rate"] for e in evs]
+        out[key] = {"success": (float(np.mean(s)), _std(s), len(s)),
+                    "random": float(np.mean([e["random"]["success_rate"] for e in evs])),
+                    "oracle": float(np.mean([e["oracle"]["success_rate"] for e in evs]))}
+    return out
+
+
+def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict]:
+    """C8 cell by cell (room counts) from stored results, on the held-out rooms' success rate.
+
+    - C8a: A3C and A3C+InvDM stay near random (within :data:`NEAR_RANDOM` of the random walk);
+    - C8b / C8c: A3C+Loop / A3C+Mapper beat A3C by more than :data:`NEAR_RANDOM`;
+    - C8d: A3C+Loop+Mapper beats every other model by more than :data:`NEAR_RANDOM`.
+    """
+    cells = fig8_cells(results, policy)
+    counts = sorted({k for k, _ in cells})
+
+    def verdict(w, n):
+        return "not measured" if n == 0 else ("holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})"))
+
+    def s(k, m):
+        c = cells.get((k, m))
+        return None if c is None else c["success"][0]
+
+    rows = []
+    w = n = 0
+    notes = []
+    for k in counts:
+        for m in ("gen-a3c", "gen-a3c+invdm"):
+            if s(k, m) is None:
+                continue
+            n += 1
+            gap = s(k, m) - cells[(k, m)]["random"]
+            w += abs(gap) <= NEAR_RANDOM
+            notes.append(f"{k} rooms {m[4:]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
+    rows.append({"claim": "C8a", "text": f"A3C and A3C+InvDM stay near random (within {NEAR_RANDOM * 100:.0f} points)",
+                 "measured": "; ".join(notes) or "needs gen-a3c or gen-a3c+invdm runs", "verdict": verdict(w, n),
+                 "wins": w, "cells": n})
+    for cid, m in (("C8b", "gen-a3c+loop"), ("C8c", "gen-a3c+mapper")):
+        w = n = 0
+        notes = []
+        for k in counts:
+            if s(k, m) is None or s(k, "gen-a3c") is None:
+                continue
+            n += 1
+            gap = s(k, m) - s(k, "gen-a3c")
+            w += gap > NEAR_RANDOM
+            notes.append(f"{k} rooms: {s(k, m):.1%} vs {s(k, 'gen-a3c'):.1%}")
+        rows.append({"claim": cid, "text": f"A3C+{m[8:].capitalize()} beats A3C at every room count (by more than "
+                                         f"{NEAR_RANDOM * 100:.0f} points)",
+                     "measured": "; ".join(notes) or f"needs {m} and gen-a3c runs", "verdict": verdict(w, n),
+                     "wins": w, "cells": n})
+    w = n = 0
+    notes = []
+    for k in counts:
+        best = s(k, "gen-a3c+loop+mapper")
+        others = {m: s(k, m) for m in FIG8_METHODS[:-1] if s(k, m) is not None}
+        if best is None or not others:
+            continue
+        n += 1
+        runner_up = max(others, key=others.get)
+        w += best - others[runner_up] > NEAR_RANDOM
+        notes.append(f"{k} rooms: {best:.1%} vs {runner_up[4:]} {others[runner_up]:.1%}")
+    rows.append({"claim": "C8d", "text": "A3C+Loop+Mapper is best at every room count (by more than "
+                                       f"{NEAR_RANDOM * 100:.0f} points)",
+                 "measured": "; ".join(notes) or "needs gen-a3c+loop+mapper and another model", "verdict": verdict(w, n),
+                 "wins": w, "cells": n})
     return rows
