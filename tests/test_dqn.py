@@ -11,7 +11,7 @@ import torch
 from mgvn.baselines.dqn import (DQNConfig, GoalQNetwork, QPolicy, ReplayBuffer, dqn_loss, linear_schedule,
                                 td_targets, train)
 from mgvn.baselines.her import GoalNavigationEnv, her_relabel
-from mgvn.evaluation import RandomPolicy, evaluate_frames
+from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.nets import Encoder
 from mgvn.runs import load_checkpoint, observation_tensor
 from mgvn.scenes.graph import build_graph
@@ -177,20 +177,24 @@ def test_the_runner_trains_and_evaluates_a_dqn_run(tmp_path):
 
 @pytest.mark.learning
 def test_dqn_learns_the_tiny_task(room):
-    """Budget: the 48-state room, 2 goals, 8,000 frames of 4 environments, gamma 0.9.
+    """Budget: the 48-state room, 2 goals, 12,000 frames of 4 environments, gamma 0.9, lr 3e-4 (~35 s).
 
-    gamma 0.9, not the paper's 0.99: with 0.99 the values of a state's three actions differ by
-    about 1% (``0.99 ** d`` against ``0.99 ** (d + 1)``), and in 16,000 frames the greedy policy
-    still looped (1.5-13 episodes per 2000 frames against random's 16; Q-values about 0.93
-    everywhere). With 0.9 they differ by 10%.
+    Measured (seed 0): the training curve left the random level (~16 episodes per 2000 frames)
+    after ~8k frames (197, then 349 in the last window); the greedy policy scored 390 of the
+    oracle's 393. gamma 0.9, not the paper's 0.99: with 0.99 the values of a state's actions
+    differ by about 1% (``0.99 ** d`` against ``0.99 ** (d + 1)``), and in 16,000 frames the
+    greedy policy still looped (1.5-13 against random's 16; Q about 0.93 everywhere). lr 1e-4
+    (CleanRL's) reached the oracle too, at 16,000 frames; 1e-3 did not learn.
     """
-    cfg = DQNConfig(scene="Small", num_goals=2, method="dqn", gamma=0.9, num_envs=4, total_frames=8000,
-                    learning_starts=1000, buffer_size=10_000, target_network_frequency=250,
-                    exploration_fraction=0.25, lr=1e-3, checkpoint_every=10 ** 9, threads_per_worker=1)
+    cfg = DQNConfig(scene="Small", num_goals=2, method="dqn", gamma=0.9, num_envs=4, total_frames=12_000,
+                    learning_starts=1000, buffer_size=12_000, target_network_frequency=250,
+                    exploration_fraction=0.25, lr=3e-4, checkpoint_every=10 ** 9, threads_per_worker=1)
     r = train(cfg, scene=room, progress=False)
     random = evaluate_frames(room, RandomPolicy(), r.goals, 4000)
-    learned = max(evaluate_frames(room, QPolicy(r.net, room, greedy), r.goals, 4000) for greedy in (True, False))
-    assert learned > 2 * random, f"DQN {learned:.1f} episodes/2000 frames vs random {random:.1f}"
+    oracle = evaluate_frames(room, ShortestPathPolicy(room), r.goals, 4000)
+    assert r.curve[:2].mean() < 2 * random, "the run should start at random level"
+    learned = evaluate_frames(room, QPolicy(r.net, room, greedy=True), r.goals, 4000)
+    assert learned > 0.5 * oracle, f"greedy DQN {learned:.1f} episodes/2000 frames, oracle {oracle:.1f}, random {random:.1f}"
 
 
 def test_the_fig7_grid_lists_the_dqn_baselines_single_branch_with_one_environment_per_scene():
