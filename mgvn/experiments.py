@@ -537,9 +537,10 @@ def _gen():
 
 FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
 FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
-# Training frames per run by number of training rooms (see results/fig8/README.md once a pilot sizes them).
-FIG8_FRAMES = {k: 50_000 * k for k in FIG8_ROOM_COUNTS}
-FIG8_FRAMES_ARE_PLACEHOLDERS = True
+# Training frames per run, the same for every number of rooms as in the paper ("the same 20M steps",
+# Sec. V-D); sized by the pilot in results/pilot-fig8/ to fit the 60-run grid in about 10 hours here.
+FIG8_FRAMES = {k: 750_000 for k in FIG8_ROOM_COUNTS}
+FIG8_FRAMES_ARE_PLACEHOLDERS = False
 FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
 NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
 

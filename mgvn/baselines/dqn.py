@@ -8,7 +8,7 @@ the mean squared TD error. The Q-network reads the view and the goal's view
 (:class:`GoalQNetwork`); the environments, the curve (episodes per 2000 frames against
 environment frames), checkpoints and result files are those of A3C (:mod:`mgvn.runs`).
 
-Settings (the paper gives none for its baselines, SPEC Sec. 6; each is its source's
+Settings (the paper gives none for its baselines, Sec. V-C; each is its source's
 value unless the last column says how it was scaled to this task):
 
 ===========================  ===========  ===================================================================
