@@ -152,6 +152,20 @@ def config_changes(saved: dict, cfg, ignored=(), before: dict | None = None) -> 
                   and json.dumps(mine[k]) != json.dumps(saved.get(k, before[k])))
 
 
+RESUME_MAY_CHANGE = ("total_frames", "checkpoint_every", "threads_per_worker")  # a resume may lengthen a run
+
+
+def resume_from(checkpoint, cfg, ignored=RESUME_MAY_CHANGE) -> dict | None:
+    """The contents of ``checkpoint`` if it exists (None if not or not given), refused if another config wrote it."""
+    if not checkpoint or not Path(checkpoint).exists():
+        return None
+    d = load_checkpoint(checkpoint)
+    diff = config_changes(json.loads(d["config"]), cfg, ignored)
+    if diff:
+        raise ValueError(f"checkpoint {checkpoint} was written by a different configuration (differs in {diff})")
+    return d
+
+
 # ------------------------------------------------------------------ result files
 
 def finite(x):

@@ -76,7 +76,7 @@ from torch import nn
 
 from ..envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
 from ..nets import NUM_ACTIONS, Encoder
-from ..runs import (Progress, TrainResult, config_changes, load_checkpoint, observation_tensor, record_episodes,
+from ..runs import (Progress, TrainResult, resume_from, observation_tensor, record_episodes,
                     save_checkpoint, threads_for)
 from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
@@ -375,11 +375,8 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
     stats = {"episodes": 0, "relabelled": 0, "updates": 0}
 
     ckpt = Path(checkpoint) if checkpoint else None
-    if ckpt is not None and ckpt.exists():
-        d = load_checkpoint(ckpt)
-        diff = config_changes(json.loads(d["config"]), cfg, {"total_frames", "checkpoint_every", "threads_per_worker"})
-        if diff:
-            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {diff})")
+    d = resume_from(ckpt, cfg)
+    if d is not None:
         q_network.load_state_dict(d["model"])
         target_network.load_state_dict(d["target"])
         optimizer.load_state_dict(d["optimizer"])

@@ -36,7 +36,7 @@ from ..envs import MultiSceneNavigation, SceneSet
 from ..evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes
 from ..features import BACKBONES, scene_features
 from ..invdm import invdm_batch, invdm_loss
-from ..runs import Progress, TrainResult, config_changes, load_checkpoint, record_episodes, save_checkpoint, threads_for
+from ..runs import Progress, TrainResult, resume_from, record_episodes, save_checkpoint, threads_for
 from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
 from .loop_closure import LoopClosureTracker, class_weights, loop_closure_loss
@@ -359,11 +359,8 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
     optimizers, square_avg = _optimizers(cfg, net)
     frames, curve, scene_curves, stats, prior_wall = 0, [], [[] for _ in range(scene_set.num_scenes)], {}, 0.0
     ckpt = Path(checkpoint) if checkpoint else None
-    if ckpt is not None and ckpt.exists():
-        d = load_checkpoint(ckpt)
-        diff = config_changes(json.loads(d["config"]), cfg, {"total_frames", "checkpoint_every", "threads_per_worker"})
-        if diff:
-            raise ValueError(f"checkpoint {ckpt} was written by a different configuration (differs in {diff})")
+    d = resume_from(ckpt, cfg)
+    if d is not None:
         net.load_state_dict(d["model"])
         for mine, saved in zip(square_avg[0] + square_avg[1], d["square_avg"] + d["aux_square_avg"]):
             mine.copy_(saved)
