@@ -124,7 +124,7 @@ def frames_per_scene_count(text: str) -> int | dict[int, int]:
 # ------------------------------------------------------------------ the parser
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    from .a3c import INVDM_UPDATES, METHODS, A3CConfig
+    from .a3c import INVDM_UPDATES, TRAINER_METHODS, A3CConfig
     from .nets import MultigoalNet
     from .scenes.spec import CATEGORIES
 
@@ -136,7 +136,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                    help="with --scenes: one set of fully connected layers per scene (Sec. V-C)")
     p.add_argument("--scene-seed", type=non_negative_int, default=d.scene_seed)
     p.add_argument("--num-goals", type=positive_int, default=d.num_goals)
-    p.add_argument("--method", default=d.method, choices=list(METHODS))
+    p.add_argument("--method", default=d.method, choices=list(TRAINER_METHODS),
+                   help="a3c, invdm, mgcl, invdm+mgcl (Fig. 6), or icm (A3C with the curiosity module, a Fig. 7 baseline)")
     p.add_argument("--frames", type=positive_int, default=d.total_frames, help="total training frames")
     p.add_argument("--workers", type=positive_int, default=d.num_workers, help="1 = synchronous, reproducible")
     p.add_argument("--envs-per-worker", type=positive_int, default=d.envs_per_worker)
@@ -269,7 +270,7 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
                         f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
     g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
-                   help=f"methods of the grid (default {FIG7_METHOD}); dqn and dqn+her are single-branch only")
+                   help=f"methods of the grid (default {FIG7_METHOD}); icm, dqn and dqn+her are single-branch only")
     _add_grid_run_args(g)
 
 

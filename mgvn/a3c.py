@@ -36,6 +36,10 @@ Implementation details, each marked in the code:
    (``multibranch=True``) routes each sample through its scene's fully connected
    layers. MgCl relabels with the goals of the environment's own scene only; InvDM
    pairs are consecutive views of one environment, so never cross scenes.
+10. ICM, a baseline of Fig. 7 (``method="icm"``, :mod:`mgvn.baselines.icm`): the A3C
+    learner with Pathak et al.'s curiosity module. Its bonus is added to each step's
+    reward before the n-step returns (:meth:`Learner.curiosity`); the ICM is a second
+    shared model with its own RMSProp statistics, stepped on its own loss and clip.
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ import torch.nn.functional as F
 
 from .envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
 from .flatparams import as_flat, flatten_gradients_, flatten_parameters_, views_like
+from .baselines.icm import ICM, ICMConfig, combined_reward, icm_loss, rollout_losses
 from .invdm import invdm_batch, invdm_loss
 from .mgcl import relabel_for_goals
 from .nets import Encoder, MultigoalNet
@@ -74,6 +79,9 @@ METHODS = {  # name -> (InvDM, MgCl); Fig. 6's four configurations
     "mgcl": (False, True),
     "invdm+mgcl": (True, True),
 }
+
+ICM_METHOD = "icm"  # A3C with the intrinsic curiosity module: a baseline of Fig. 7 (mgvn.baselines.icm)
+TRAINER_METHODS = {**METHODS, ICM_METHOD: (False, False)}  # every method this trainer runs -> (InvDM, MgCl)
 
 INVDM_UPDATES = ("separate", "joint")  # A3CConfig.invdm_update
 INVDM_ONLY_FIELDS = ("invdm_coef", "invdm_update")  # A3CConfig fields that change nothing without InvDM
@@ -100,7 +108,7 @@ class A3CConfig:
     goals: tuple[int, ...] | None = None
     """Explicit goal states (overrides ``num_goals``)."""
     method: str = "a3c"
-    """One of ``a3c``, ``invdm``, ``mgcl``, ``invdm+mgcl``."""
+    """One of ``a3c``, ``invdm``, ``mgcl``, ``invdm+mgcl`` (Fig. 6), or ``icm`` (a baseline of Fig. 7)."""
     total_frames: int = 100_000
     """Frames over all environments of all workers."""
     num_workers: int = 2
@@ -141,10 +149,14 @@ class A3CConfig:
     checkpoint_every: int = 50_000
     """Frames between checkpoints."""
     max_episode_steps: int = 5000
+    icm: ICMConfig = ICMConfig()
+    """The curiosity module's settings (Pathak et al.'s code, :mod:`mgvn.baselines.icm`); used by ``method="icm"`` only."""
 
     def __post_init__(self):
         if isinstance(self.scenes, list):  # e.g. read back from JSON
             object.__setattr__(self, "scenes", tuple(self.scenes))
+        if isinstance(self.icm, dict):  # read back from JSON
+            object.__setattr__(self, "icm", ICMConfig(**self.icm))
 
     @property
     def scene_names(self) -> tuple[str, ...]:
@@ -158,11 +170,15 @@ class A3CConfig:
 
     @property
     def use_invdm(self) -> bool:
-        return METHODS[self.method][0]
+        return TRAINER_METHODS[self.method][0]
 
     @property
     def use_mgcl(self) -> bool:
-        return METHODS[self.method][1]
+        return TRAINER_METHODS[self.method][1]
+
+    @property
+    def use_icm(self) -> bool:
+        return self.method == ICM_METHOD
 
     @property
     def frames_per_rollout(self) -> int:
@@ -196,8 +212,10 @@ class A3CConfig:
                                 f"{len(self.scenes)} scenes (each scene needs at least one environment)")
         if not isinstance(self.multibranch, bool):
             problems.append(f"multibranch must be True or False, got {self.multibranch!r}")
-        if self.method not in METHODS:
-            problems.append(f"unknown method {self.method!r} (choose one of {', '.join(METHODS)})")
+        if self.method not in TRAINER_METHODS:
+            problems.append(f"unknown method {self.method!r} (choose one of {', '.join(TRAINER_METHODS)})")
+        if not isinstance(self.icm, ICMConfig):
+            problems.append(f"icm must be an ICMConfig, got {self.icm!r}")
         for name in ("lr", "rmsprop_eps", "gamma", "max_grad_norm"):
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be positive, got {getattr(self, name)}")
@@ -391,11 +409,13 @@ def _timed(phase: str):
 class Learner:
     """One actor-learner: its environments, its local copy of the network, its memory."""
 
-    PHASES = ("sync", "act", "forward", "backward", "optimizer")
+    PHASES = ("sync", "act", "curiosity", "forward", "backward", "optimizer")
 
     def __init__(self, cfg: A3CConfig, rank: int, scene: SceneGraph, obs_table: torch.Tensor,
                  goals: np.ndarray, shared_net: MultigoalNet, optimizer: SharedRMSprop,
-                 inputs: torch.Tensor | None = None, invdm_optimizer: SharedRMSprop | None = None):
+                 inputs: torch.Tensor | None = None, invdm_optimizer: SharedRMSprop | None = None,
+                 shared_icm: ICM | None = None, icm_optimizer: SharedRMSprop | None = None,
+                 icm_inputs: torch.Tensor | None = None):
         self.cfg, self.rank = cfg, rank
         seed = cfg.seed + 10_000 * rank  # STYLE: one seed in, seed + 10_000 * worker_id per worker
         self.scene, self.obs_table = scene, obs_table  # (N, 84, 84, 3) uint8, shared
@@ -442,6 +462,17 @@ class Learner:
         self.prev_action = torch.zeros(B, dtype=torch.long)
         self.prev_done = torch.ones(B, dtype=torch.bool)
         self.timing = dict.fromkeys(self.PHASES, 0.0)  # seconds per phase
+        # ICM (method "icm", detail 10): a local copy of the shared curiosity module, synchronised like the net
+        self.icm = None
+        if cfg.use_icm:
+            if shared_icm is None or icm_optimizer is None:
+                raise ValueError('method "icm" needs the shared ICM and its optimizer (see make_icm)')
+            self.shared_icm, self.icm_optimizer = shared_icm, icm_optimizer
+            self.icm = ICM(cfg.icm)
+            self._icm_flat_mine, self._icm_flat_grad = flatten_parameters_(self.icm), flatten_gradients_(self.icm)
+            self._icm_flat_shared = as_flat(list(shared_icm.parameters()))
+            # the ICM's input for every view, computed once: (N, 1, 42, 42) float32 (may be shared)
+            self.icm_inputs = icm_inputs if icm_inputs is not None else icm_input_table(self.icm, obs_table)
 
     # -- state for bit-identical resume of the synchronous mode
     def state_dict(self) -> dict:
@@ -470,11 +501,13 @@ class Learner:
         cfg, net = self.cfg, self.net
         self.sync_weights()  # theta' = theta
         rollout = self.act()  # t_max steps of every environment
-        returns = n_step_returns(rollout.rewards, rollout.dones, rollout.bootstrap_value, cfg.gamma)  # Eq. 1
+        rewards, icm_stats = (rollout.rewards, {}) if self.icm is None else self.curiosity(rollout)
+        returns = n_step_returns(rewards, rollout.dones, rollout.bootstrap_value, cfg.gamma)  # Eq. 1
         out = self.forward(rollout)  # the same steps again, with gradients, in one batch
         policy_loss, value_loss, entropy = a3c_losses(out.logits, out.values, rollout.actions, returns)  # Eq. 2-4
         n_samples = rollout.actions.numel()
-        stats = {"frames": n_samples, "episodes": rollout.goals_reached, "episode_lengths": rollout.episode_lengths}
+        stats = {"frames": n_samples, "episodes": rollout.goals_reached, "episode_lengths": rollout.episode_lengths,
+                 **icm_stats}
         if rollout.goals_reached_per_scene is not None:
             stats["episodes_per_scene"] = rollout.goals_reached_per_scene
         # MgCl: extra rollouts for the other goals passed on the way (Algorithm 1)
@@ -589,6 +622,35 @@ class Learner:
         logits, values = net.heads(net.h_a(features, goal_features[rollout.goal_slots], branch), lstm_h, branch)
         return RolloutOutputs(features, goal_features, lstm_h, logits, values)
 
+    @_timed("curiosity")
+    def curiosity(self, rollout: Rollout) -> tuple[torch.Tensor, dict]:
+        """ICM (detail 10): the rewards with the curiosity bonus, ``(T, B)``, and the ICM's statistics.
+
+        Pathak et al. Eq. 6: ``r_int = eta / 2 ||f(phi(s_t), a_t) - phi(s_{t+1})||^2`` on every
+        step's transition ``(states[t], actions[t], reached[t])`` (the view the action led to,
+        the goal's view included), computed with the ICM as it was while acting; then ``r_ext +
+        r_int``, clipped (:func:`~mgvn.baselines.icm.combined_reward`). The ICM then takes one
+        step on its loss (Eq. 7 with the code's scale) over the same transitions: its gradient
+        clipped at ``icm.max_grad_norm`` on its own and stepped with its own RMSProp statistics.
+        The bonus carries no gradient into the policy, the policy's loss none into the ICM.
+        """
+        icm_cfg, icm = self.cfg.icm, self.icm
+        with torch.no_grad():
+            self._icm_flat_mine.copy_(self._icm_flat_shared)
+        T, B = rollout.actions.shape
+        inverse_loss, forward_loss, errors = rollout_losses(icm, self.icm_inputs, rollout.states.flatten(),
+                                                            torch.from_numpy(rollout.reached).flatten(),
+                                                            rollout.actions.flatten())
+        r_int = icm_cfg.eta * errors.detach().view(T, B)  # Eq. 6, the ICM as it was while acting
+        rewards = combined_reward(rollout.rewards, r_int, icm_cfg.reward_clip)
+        self._icm_flat_grad.zero_()
+        icm_loss(inverse_loss, forward_loss, icm_cfg).backward()
+        params = list(icm.parameters())
+        grad_norm = float(_clip_grad_norm(params, icm_cfg.max_grad_norm))
+        self.icm_optimizer.step([p.grad for p in params])
+        return rewards, {"intrinsic_reward": float(r_int.mean()), "icm_inverse_loss": float(inverse_loss.detach()),
+                         "icm_forward_loss": float(forward_loss.detach()), "icm_grad_norm": grad_norm}
+
     def relabel(self, rollout: Rollout):
         """MgCl's extra samples of a rollout as index arrays into it: ``(steps, envs, goal_slots, returns)``.
 
@@ -669,6 +731,35 @@ def make_optimizers(cfg: A3CConfig, params: Sequence[torch.Tensor], square_avg: 
     return opt, invdm_opt
 
 
+def make_icm(cfg: A3CConfig) -> tuple[ICM, list[torch.Tensor]] | tuple[None, None]:
+    """The shared curiosity module of a ``method="icm"`` run and its RMSProp statistics; ``(None, None)`` otherwise.
+
+    Seeded from ``cfg.seed`` after the policy network, so a run's ICM starts the same each time.
+    """
+    if not cfg.use_icm:
+        return None, None
+    icm = ICM(cfg.icm)
+    flatten_parameters_(icm)
+    return icm, SharedRMSprop.make_state(list(icm.parameters()))
+
+
+def make_icm_optimizer(cfg: A3CConfig, params: Sequence[torch.Tensor], square_avg: Sequence[torch.Tensor]) -> SharedRMSprop:
+    """The ICM's optimizer: RMSProp with the trainer's decay and epsilon at ``icm.lr``, its own statistics.
+
+    ``params``: the shared ICM's parameters (the step is applied to them).
+    """
+    # DEVIATION: Pathak et al.'s code steps the ICM (and its policy) with Adam at 1e-4; here the ICM
+    # gets the trainer's shared RMSProp at that learning rate, so its statistics are shared by the
+    # workers as the policy's are (Hogwild). Both divide each parameter's step by the root of its
+    # mean squared gradient; Adam adds momentum. (book: How we read the paper, read-icm-optimizer)
+    return SharedRMSprop(params, square_avg, cfg.icm.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
+
+
+def icm_input_table(icm: ICM, obs_table: torch.Tensor, chunk: int = 512) -> torch.Tensor:
+    """The ICM's input for every view, ``(N, 84, 84, 3) uint8 -> (N, C, 42, 42) float32``, a chunk at a time."""
+    return torch.cat([icm.preprocess(obs_table[i:i + chunk]) for i in range(0, len(obs_table), chunk)])
+
+
 def separate_invdm(cfg: A3CConfig) -> bool:
     """Whether the run keeps RMSProp statistics for the InvDM of its own (``invdm_update="separate"``)."""
     return cfg.use_invdm and cfg.invdm_update == "separate"
@@ -681,7 +772,8 @@ def _threads(cfg: A3CConfig) -> int:
 
 
 def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, learner_state=None,
-                     wall_time_s: float = 0.0, invdm_square_avg=None, scene_curves=None) -> None:
+                     wall_time_s: float = 0.0, invdm_square_avg=None, scene_curves=None, icm=None,
+                     icm_square_avg=None) -> None:
     """Write a checkpoint atomically; ``wall_time_s`` is the training time of every sitting so far."""
     payload = {"model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
                "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
@@ -690,6 +782,9 @@ def _save_checkpoint(path: Path, net, square_avg, frames, curve, stats, cfg, lea
         payload["invdm_square_avg"] = [v.clone() for v in invdm_square_avg]
     if scene_curves is not None:
         payload["scene_curves"] = [[int(x) for x in c] for c in scene_curves]
+    if icm is not None:
+        payload["icm_model"] = icm.state_dict()
+        payload["icm_square_avg"] = [v.clone() for v in icm_square_avg]
     save_checkpoint(path, payload)  # atomic (mgvn.runs)
 
 
@@ -728,7 +823,8 @@ def _prepare_scene_set(cfg: A3CConfig, scenes) -> tuple[SceneSet, np.ndarray]:
 
 
 # What mgvn did before these configuration fields were added (read from older checkpoints).
-_BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False, "invdm_update": "joint"}
+_BEFORE_FIELD_EXISTED = {"init": "pytorch", "clip_per_part": False, "invdm_update": "joint",
+                         "icm": dataclasses.asdict(ICMConfig())}
 
 
 def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool = True,
@@ -753,11 +849,16 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     modify the network.
     """
     scene, goals = _prepare(cfg, scene)
+    if cfg.num_workers == 1:
+        # before the initialisation: the orthogonal one's QR rounds differently with another number of
+        # threads, so a synchronous run would depend on the threads its caller left set
+        torch.set_num_threads(_threads(cfg))
     torch.manual_seed(cfg.seed)
     net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
     flatten_parameters_(net)  # the shared model as one tensor (mgvn.flatparams)
     square_avg = SharedRMSprop.make_state(list(net.parameters()))
     invdm_square_avg = SharedRMSprop.make_state(list(net.parameters())) if separate_invdm(cfg) else None
+    icm, icm_square_avg = make_icm(cfg)
     frames, curve, learner_state, stats = 0, [], None, {"relabelled": 0, "episodes": 0}
     scene_curves = [[] for _ in range(scene.num_scenes)] if isinstance(scene, SceneSet) else None
     prior_wall = 0.0
@@ -767,6 +868,7 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         # what only sets the length, the checkpoint interval or the speed may change on a resume
         ignored = {"total_frames", "checkpoint_every", "threads_per_worker"}
         ignored |= set(INVDM_ONLY_FIELDS) if not cfg.use_invdm else set()  # they change nothing without InvDM
+        ignored |= {"icm"} if not cfg.use_icm else set()
         # a field added after the checkpoint was written takes the value that matches what the
         # code did before it existed
         diff = config_changes(json.loads(d["config"]), cfg, ignored, _BEFORE_FIELD_EXISTED)
@@ -778,6 +880,10 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
         if invdm_square_avg is not None:  # written by a run of the same configuration, so present
             for v, s in zip(invdm_square_avg, d["invdm_square_avg"]):
                 v.copy_(s)
+        if icm is not None:
+            icm.load_state_dict(d["icm_model"])
+            for v, s in zip(icm_square_avg, d["icm_square_avg"]):
+                v.copy_(s)
         frames, curve, stats = d["frames"], list(d["curve"]), json.loads(d["stats"])
         if scene_curves is not None:
             scene_curves = [list(c) for c in d["scene_curves"]]
@@ -786,6 +892,9 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     net.share_memory()
+    if icm is not None:
+        icm.share_memory()
+    icm_state = None if icm is None else (icm, icm_square_avg)
     obs_table = observation_tensor(scene)
     start_time = time.time()
 
@@ -796,17 +905,17 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     try:
         if cfg.num_workers == 1:
             frames = _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
-                               learner_state, ckpt, bar, callback, elapsed, scene_curves)
+                               learner_state, ckpt, bar, callback, elapsed, scene_curves, icm_state)
         else:
             frames = _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats,
-                                ckpt, bar, callback, elapsed, scene_curves)
+                                ckpt, bar, callback, elapsed, scene_curves, icm_state)
     finally:
         bar.close()
     per_scene = None
     if scene_curves is not None:  # every scene's curve as long as the overall one
         per_scene = np.array([c + [0] * (len(curve) - len(c)) for c in scene_curves], dtype=np.int64)
     return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats,
-                       scene if isinstance(scene, SceneSet) else None, per_scene)
+                       scene if isinstance(scene, SceneSet) else None, per_scene, {} if icm is None else {"icm": icm})
 
 
 _record = record_episodes  # mgvn.runs
@@ -825,15 +934,19 @@ def _accumulate(stats: dict, s: dict) -> None:
     stats["episodes"] = stats.get("episodes", 0) + s["episodes"]
     if "invdm_acc" in s and not math.isnan(s["invdm_acc"]):
         stats["invdm_acc"] = 0.98 * stats.get("invdm_acc", s["invdm_acc"]) + 0.02 * s["invdm_acc"]
-    for k in ("loss", "entropy", "value_loss"):
-        stats[k] = s[k]
+    for k in ("loss", "entropy", "value_loss", "intrinsic_reward", "icm_inverse_loss", "icm_forward_loss"):
+        if k in s:  # the ICM's only with method "icm"
+            stats[k] = s[k]
 
 
 def _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, learner_state,
-              ckpt, bar, callback=None, elapsed=lambda: 0.0, scene_curves=None) -> int:
+              ckpt, bar, callback=None, elapsed=lambda: 0.0, scene_curves=None, icm_state=None) -> int:
     torch.set_num_threads(_threads(cfg))
     opt, invdm_opt = make_optimizers(cfg, list(net.parameters()), square_avg, invdm_square_avg)
-    learner = Learner(cfg, 0, scene, obs_table, goals, net, opt, invdm_optimizer=invdm_opt)
+    icm, icm_square_avg = icm_state or (None, None)
+    icm_opt = None if icm is None else make_icm_optimizer(cfg, list(icm.parameters()), icm_square_avg)
+    learner = Learner(cfg, 0, scene, obs_table, goals, net, opt, invdm_optimizer=invdm_opt, shared_icm=icm,
+                      icm_optimizer=icm_opt)
     if learner_state:
         learner.load_state_dict(learner_state)
     next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
@@ -848,13 +961,13 @@ def _run_sync(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, f
             callback(frames, s, net)
         if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
             _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, learner.state_dict(), elapsed(),
-                             invdm_square_avg, scene_curves)
+                             invdm_square_avg, scene_curves, icm, icm_square_avg)
             next_ckpt += cfg.checkpoint_every
     return frames
 
 
 def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg, shared_invdm_square_avg,
-                 counter, stop, q, parent_pid=None):
+                 counter, stop, q, parent_pid=None, shared_icm=None):
     """Entry point of an asynchronous actor-learner process.
 
     It stops by itself when the training process is gone (killed, say): an orphaned
@@ -868,7 +981,14 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
         params = list(net.parameters())
         invdm_square_avg = None if shared_invdm_square_avg is None else views_like(shared_invdm_square_avg, params)
         opt, invdm_opt = make_optimizers(cfg, params, views_like(shared_square_avg, params), invdm_square_avg)
-        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt, inputs=inputs, invdm_optimizer=invdm_opt)
+        icm = icm_opt = icm_inputs = None
+        if shared_icm is not None:  # (flat parameters, flat RMSProp statistics, input table), all shared
+            icm_params, icm_square_avg, icm_inputs = shared_icm
+            icm = ICM(cfg.icm)
+            flatten_parameters_(icm, storage=icm_params)
+            icm_opt = make_icm_optimizer(cfg, list(icm.parameters()), views_like(icm_square_avg, list(icm.parameters())))
+        learner = Learner(cfg, rank, scene, obs_table, goals, net, opt, inputs=inputs, invdm_optimizer=invdm_opt,
+                          shared_icm=icm, icm_optimizer=icm_opt, icm_inputs=icm_inputs)
         batch = []
         while not stop.is_set():
             if parent_pid is not None and os.getppid() != parent_pid:
@@ -892,18 +1012,24 @@ def _worker_main(rank, cfg, tables, obs_table, inputs, goals, shared_params, sha
 
 
 def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, frames, curve, stats, ckpt, bar,
-               callback=None, elapsed=lambda: 0.0, scene_curves=None) -> int:
+               callback=None, elapsed=lambda: 0.0, scene_curves=None, icm_state=None) -> int:
     ctx = mp.get_context("spawn")
     obs_table.share_memory_()
     inputs = Encoder.preprocess(obs_table).share_memory_()  # the encoder's input table, once for all workers
     shared_params, shared_square_avg = as_flat(list(net.parameters())), as_flat(square_avg)
     shared_invdm_square_avg = None if invdm_square_avg is None else as_flat(invdm_square_avg)
+    icm, icm_square_avg = icm_state or (None, None)
+    shared_icm = None
+    if icm is not None:
+        shared_icm = (as_flat(list(icm.parameters())), as_flat(icm_square_avg),
+                      icm_input_table(icm, obs_table).share_memory_())
     counter = ctx.Value("q", frames)
     stop = ctx.Event()
     q = ctx.Queue()
     tables = _scene_tables(scene)
     procs = [ctx.Process(target=_worker_main, args=(r, cfg, tables, obs_table, inputs, goals, shared_params, shared_square_avg,
-                                                             shared_invdm_square_avg, counter, stop, q, os.getpid()),
+                                                             shared_invdm_square_avg, counter, stop, q, os.getpid(),
+                                                             shared_icm),
                          daemon=True) for r in range(cfg.num_workers)]
     for p in procs:
         p.start()
@@ -938,7 +1064,8 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
                     callback(frames, s, net)
             if ckpt is not None and frames >= next_ckpt:
                 _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
-                                 invdm_square_avg=invdm_square_avg, scene_curves=scene_curves)
+                                 invdm_square_avg=invdm_square_avg, scene_curves=scene_curves, icm=icm,
+                                 icm_square_avg=icm_square_avg)
                 next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     finally:
         stop.set()
@@ -949,5 +1076,6 @@ def _run_async(cfg, scene, obs_table, goals, net, square_avg, invdm_square_avg, 
                 p.join()
     if ckpt is not None:
         _save_checkpoint(ckpt, net, square_avg, frames, curve, stats, cfg, wall_time_s=elapsed(),
-                         invdm_square_avg=invdm_square_avg, scene_curves=scene_curves)
+                         invdm_square_avg=invdm_square_avg, scene_curves=scene_curves, icm=icm,
+                         icm_square_avg=icm_square_avg)
     return frames

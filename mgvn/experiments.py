@@ -334,10 +334,13 @@ FIG7_SCALING = (1, 2, 3, 4)  # numbers of scenes in the scaling study, 4 goals p
 FIG7_SCALING_GOALS = 4
 FIG7_METHOD = "invdm+mgcl"
 FIG7_MODELS = {"single-branch": False, "multibranch": True}  # name -> A3CConfig.multibranch
-# The methods fig7_grid can list: the paper's InvDM+MgCl, its A3C baseline, and the DQN baselines
-# (mgvn.baselines.dqn; one network for every scene, so single-branch only).
-FIG7_METHODS = ("invdm+mgcl", "a3c", "dqn", "dqn+her")
-FIG7_SINGLE_BRANCH_ONLY = ("dqn", "dqn+her")
+# The methods fig7_grid can list: the paper's InvDM+MgCl, its A3C baseline, ICM (A3C with the curiosity
+# module, mgvn.baselines.icm), the DQN baselines (mgvn.baselines.dqn) and TdVN (mgvn.baselines.tdvn).
+# ICM and DQN are one network for every scene, as their papers have them; TdVN has its own scene-specific
+# layers. Each of these is one run per cell, listed with the single-branch model.
+FIG7_METHODS = ("invdm+mgcl", "a3c", "icm", "dqn", "dqn+her", "tdvn")
+FIG7_DQN_METHODS = ("dqn", "dqn+her")
+FIG7_SINGLE_BRANCH_ONLY = ("icm", *FIG7_DQN_METHODS, "tdvn")
 # PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
 # that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
 # Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
@@ -365,18 +368,23 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     :data:`FIG7_FRAMES`, placeholders until a pilot sizes them); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
 
-    ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method is an :class:`A3CConfig`;
-    ``dqn`` and ``dqn+her`` are :class:`~mgvn.baselines.dqn.DQNConfig` runs, single-branch only
-    (listed once for the ``single-branch`` model, and only when it is among ``models``), with one
-    environment per scene, taking those ``overrides`` that are DQNConfig fields.
+    ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method (``a3c``, ``icm``) is an
+    :class:`A3CConfig`; ``dqn`` and ``dqn+her`` are :class:`~mgvn.baselines.dqn.DQNConfig` runs
+    with one environment per scene, taking those ``overrides`` that are DQNConfig fields; ``tdvn`` is a
+    :class:`~mgvn.baselines.tdvn.TdVNConfig` run (16 environments), taking its fields of ``overrides``. The
+    methods of :data:`FIG7_SINGLE_BRANCH_ONLY` are listed once, for the ``single-branch`` model,
+    and only when it is among ``models``.
     """
     from .baselines.dqn import DQNConfig
+    from .baselines.tdvn import TdVNConfig
 
     unknown = [m for m in methods if m not in FIG7_METHODS]
     if unknown:
         raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(FIG7_METHODS)})")
     dqn_fields = {f.name for f in dataclasses.fields(DQNConfig)}
     dqn_overrides = {k: v for k, v in overrides.items() if k in dqn_fields}
+    tdvn_fields = {f.name for f in dataclasses.fields(TdVNConfig)}
+    tdvn_overrides = {k: v for k, v in overrides.items() if k in tdvn_fields}
     frames = dict(FIG7_FRAMES if frames is None else frames)
     unknown = [m for m in models if m not in FIG7_MODELS]
     if unknown:
@@ -400,7 +408,10 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
                     if key in seen:
                         continue
                     seen.add(key)
-                    if method in FIG7_SINGLE_BRANCH_ONLY:
+                    if method == "tdvn":
+                        cfg = TdVNConfig(scenes=sc, num_goals=k, seed=seed, total_frames=int(frames[len(sc)]),
+                                         **tdvn_overrides)
+                    elif method in FIG7_DQN_METHODS:
                         cfg = DQNConfig(scenes=sc, num_goals=k, method=method, seed=seed, num_envs=len(sc),
                                         total_frames=int(frames[len(sc)]), **dqn_overrides)
                     else:

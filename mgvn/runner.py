@@ -84,7 +84,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from . import a3c
-from .a3c import INVDM_ONLY_FIELDS, METHODS, A3CConfig
+from .a3c import INVDM_ONLY_FIELDS, TRAINER_METHODS, A3CConfig
 from .diagnostics import feature_health
 from .evaluation import NetworkPolicy, RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
 from .runs import _COMMIT_AT_IMPORT, _git_state, finite, load_checkpoint, provenance, unique_tmp, write_json_atomic  # noqa: F401
@@ -233,6 +233,8 @@ def _norm(name: str, v, defaults: dict = _FIELD_DEFAULTS):
         return float(v)
     if isinstance(v, tuple):
         return list(v)
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):  # a nested config (A3CConfig.icm)
+        return json.loads(json.dumps(dataclasses.asdict(v)))
     return v
 
 
@@ -257,9 +259,12 @@ MULTISCENE_DEFAULTS = {"scenes": None, "multibranch": False}
 
 def _without_unused_fields(identity: dict) -> dict:
     """``identity`` without the fields that change nothing for it: the InvDM's where the method has no
-    InvDM, and the multi-scene fields of a one-scene run (:data:`MULTISCENE_DEFAULTS`)."""
+    InvDM, the ICM's where it has none, and the multi-scene fields of a one-scene run
+    (:data:`MULTISCENE_DEFAULTS`)."""
     identity = {k: v for k, v in identity.items() if not (k in MULTISCENE_DEFAULTS and v == MULTISCENE_DEFAULTS[k])}
-    if METHODS.get(identity.get("method"), (True,))[0]:
+    if identity.get("method") != "icm":  # the curiosity module's settings change nothing for another method
+        identity.pop("icm", None)
+    if TRAINER_METHODS.get(identity.get("method"), (True,))[0]:
         return identity
     return {k: v for k, v in identity.items() if k not in INVDM_ONLY_FIELDS}
 
@@ -1044,15 +1049,17 @@ def _a3c_network(cfg: A3CConfig):
     return MultigoalNet(init=cfg.init, branches=cfg.num_branches)
 
 
-register_learner(LearnerSpec("a3c", A3CConfig, tuple(METHODS), a3c.train, _a3c_policy, _without_unused_fields,
+register_learner(LearnerSpec("a3c", A3CConfig, tuple(TRAINER_METHODS), a3c.train, _a3c_policy, _without_unused_fields,
                              _a3c_legacy_fields, _a3c_health, _a3c_network))
 
 
 def _register_baselines() -> None:
-    from .baselines import dqn
+    from .baselines import dqn, tdvn
 
     register_learner(LearnerSpec("dqn", dqn.DQNConfig, tuple(dqn.METHODS), dqn.train, dqn.QPolicy.make,
                                  dqn.identity_without_unused_fields, network=lambda cfg: dqn.GoalQNetwork()))
+    register_learner(LearnerSpec("tdvn", tdvn.TdVNConfig, (tdvn.METHOD,), tdvn.train, tdvn.TdVNPolicy.make,
+                                 tdvn.identity_without_unused_fields, network=tdvn.network))
 
 
 def _register_generalisation() -> None:

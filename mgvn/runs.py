@@ -71,6 +71,7 @@ class TrainResult:
     stats: dict
     scene_set: object | None = None  # the SceneSet of a run with several scenes (goals are its global ids), else None
     scene_curves: np.ndarray | None = None  # (S, n): episodes of each scene's environments per 2000-frame window
+    modules: dict = dataclasses.field(default_factory=dict)  # a learner's other trained modules by name (ICM: "icm")
 
     @property
     def goals_per_scene(self) -> dict[str, list[int]]:
@@ -167,6 +168,22 @@ def resume_from(checkpoint, cfg, ignored=RESUME_MAY_CHANGE) -> dict | None:
 
 
 # ------------------------------------------------------------------ result files
+
+def env_state(env) -> dict:
+    """A batched environment's state (:class:`~mgvn.envs.BatchedNavigation`, :class:`~mgvn.envs.MultiSceneNavigation`)
+    for a checkpoint: where each environment is, its goal, its episode's steps and the start RNG."""
+    return {"state": torch.from_numpy(env.state.copy()), "goal_index": torch.from_numpy(env.goal_index.copy()),
+            "steps": torch.from_numpy(env.steps.copy()), "env_rng": json.dumps(env.rng.bit_generator.state)}
+
+
+def load_env_state(env, d: dict) -> None:
+    """Put back what :func:`env_state` saved: the resumed run steps on as the unbroken one would."""
+    env.state[:] = d["state"].numpy()
+    env.goal_index[:] = d["goal_index"].numpy()
+    env.goal = env.goals[env.goal_index]
+    env.steps[:] = d["steps"].numpy()
+    env.rng.bit_generator.state = json.loads(d["env_rng"])
+
 
 def finite(x):
     """NaN (e.g. the mean length of no successful episode) becomes null: strict JSON."""

@@ -1,12 +1,15 @@
 """ICM (Pathak et al. 2017): shapes, preprocessing, bonus and losses against hand-computed values, gradients."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 import torch
 
-from mgvn.baselines.icm import ICM, ICMConfig, combined_reward, icm_loss, icm_losses, intrinsic_reward
+from mgvn.a3c import A3CConfig, SharedRMSprop, load_checkpoint, train
+from mgvn.baselines.icm import (ICM, ICMConfig, combined_reward, icm_loss, icm_losses, intrinsic_reward,
+                                rollout_losses)
 
 
 def views(*grey_levels):
@@ -150,3 +153,106 @@ def test_config_is_frozen_and_replaceable():
     assert cfg.eta == 0.1 and ICMConfig().eta == 0.01
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.eta = 1.0
+
+
+# ------------------------------------------------------------------ ICM in the A3C trainer (method "icm")
+
+def test_rollout_losses_match_icm_losses_in_value_and_gradient():
+    torch.manual_seed(0)
+    icm = ICM()
+    obs = torch.randint(0, 256, (6, 84, 84, 3), dtype=torch.uint8)
+    table = icm.preprocess(obs)
+    states, nxt = torch.tensor([0, 1, 2, 2, 5]), torch.tensor([1, 2, 2, 3, 0])  # views repeat, one blocked move
+    actions = torch.tensor([0, 1, 0, 2, 1])
+    inv_a, fwd_a, errors = rollout_losses(icm, table, states, nxt, actions)
+    (inv_a + fwd_a).backward()
+    grads_a = [p.grad.clone() for p in icm.parameters()]
+    icm.zero_grad()
+    inv_b, fwd_b = icm_losses(icm, obs[states], obs[nxt], actions)
+    (inv_b + fwd_b).backward()
+    torch.testing.assert_close(inv_a, inv_b)
+    torch.testing.assert_close(fwd_a, fwd_b)
+    torch.testing.assert_close(errors.detach() * 0.01, intrinsic_reward(icm, obs[states], obs[nxt], actions, 0.01))
+    for ga, p in zip(grads_a, icm.parameters()):
+        torch.testing.assert_close(ga, p.grad)
+
+
+ICM_RUN = A3CConfig(scene="Bathroom", num_goals=2, method="icm", num_workers=1, envs_per_worker=4,
+                    total_frames=400, checkpoint_every=200, seed=5, threads_per_worker=1)
+
+
+def _learner(cfg):
+    from mgvn.a3c import Learner, make_icm, make_icm_optimizer, make_optimizers
+    from mgvn.envs import resolve_goals
+    from mgvn.nets import MultigoalNet
+    from mgvn.runs import observation_tensor
+    from mgvn.scenes.graph import load_scene
+
+    scene = load_scene(cfg.scene, 0)
+    torch.manual_seed(cfg.seed)
+    net = MultigoalNet()
+    opt, _ = make_optimizers(cfg, list(net.parameters()), SharedRMSprop.make_state(list(net.parameters())), None)
+    icm, square_avg = make_icm(cfg)
+    icm_opt = make_icm_optimizer(cfg, list(icm.parameters()), square_avg)
+    learner = Learner(cfg, 0, scene, observation_tensor(scene), resolve_goals(scene, None, 2, 0), net, opt,
+                      shared_icm=icm, icm_optimizer=icm_opt)
+    return learner, icm
+
+
+def test_curiosity_adds_the_bonus_of_the_icm_before_its_step_and_then_steps_only_the_icm():
+    learner, shared_icm = _learner(ICM_RUN)
+    learner.sync_weights()
+    rollout = learner.act()
+    before = [p.detach().clone() for p in shared_icm.parameters()]
+    policy_before = [p.detach().clone() for p in learner.shared_net.parameters()]
+    # the bonus by hand, with the ICM as it was while acting
+    icm = ICM(ICM_RUN.icm)
+    icm.load_state_dict(shared_icm.state_dict())
+    obs = learner.obs_table
+    expected = intrinsic_reward(icm, obs[rollout.states.flatten()], obs[torch.from_numpy(rollout.reached).flatten()],
+                                rollout.actions.flatten(), ICM_RUN.icm.eta).view(rollout.actions.shape)
+    rewards, stats = learner.curiosity(rollout)
+    torch.testing.assert_close(rewards, (rollout.rewards + expected).clamp(-1, 1))
+    assert stats["intrinsic_reward"] == pytest.approx(float(expected.mean()), rel=1e-5)
+    assert any(not torch.equal(a, b) for a, b in zip(before, shared_icm.parameters()))  # the shared ICM stepped
+    assert all(torch.equal(a, b) for a, b in zip(policy_before, learner.shared_net.parameters()))  # not the policy
+
+
+def test_a3c_trainer_with_icm_resumes_bit_identically_and_returns_the_icm(tmp_path):
+    full = train(ICM_RUN, progress=False)
+    ckpt = tmp_path / "icm.pt"
+    train(dataclasses.replace(ICM_RUN, total_frames=200), checkpoint=ckpt, progress=False)
+    assert "icm_model" in load_checkpoint(ckpt)
+    resumed = train(ICM_RUN, checkpoint=ckpt, progress=False)
+    for a, b in zip(full.net.parameters(), resumed.net.parameters()):
+        assert torch.equal(a, b)
+    for a, b in zip(full.modules["icm"].parameters(), resumed.modules["icm"].parameters()):
+        assert torch.equal(a, b)
+    assert full.stats["icm_inverse_loss"] > 0 and "intrinsic_reward" in full.stats
+    # the same run without the bonus: the ICM changes what the policy learns
+    plain = train(dataclasses.replace(ICM_RUN, method="a3c"), progress=False)
+    assert plain.modules == {}
+    assert any(not torch.equal(a, b) for a, b in zip(full.net.parameters(), plain.net.parameters()))
+
+
+def test_icm_settings_are_in_an_icm_run_identity_only():
+    from mgvn.runner import identity_hash, run_identity
+
+    a3c = A3CConfig(method="a3c")
+    assert "icm" not in run_identity(a3c)
+    assert run_identity(dataclasses.replace(a3c, icm=ICMConfig(eta=0.1))) == run_identity(a3c)
+    icm_id = run_identity(A3CConfig(method="icm"))
+    assert icm_id["icm"]["eta"] == 0.01
+    assert identity_hash(run_identity(A3CConfig(method="icm", icm=ICMConfig(eta=0.1)))) != identity_hash(icm_id)
+    # read back from JSON, the nested settings are a config again
+    back = A3CConfig(**json.loads(json.dumps(dataclasses.asdict(A3CConfig(method="icm")))))
+    assert back == A3CConfig(method="icm")
+
+
+def test_fig7_lists_icm_once_per_cell_for_the_single_branch_model():
+    from mgvn.experiments import fig7_grid
+
+    cfgs = fig7_grid(frames={4: 1000}, seeds=(0,), scaling=(), methods=("icm",))
+    assert [(c.method, c.multibranch, c.num_goals) for c in cfgs] == [("icm", False, 2), ("icm", False, 4)]
+    with pytest.raises(ValueError, match="icm must be an ICMConfig"):
+        A3CConfig(method="icm", icm=3).validate()

@@ -105,3 +105,93 @@ def test_reward_binary_by_default_and_shaped_as_the_code():
     np.testing.assert_allclose(tdvn_reward(reached, blocked, TdVNConfig()).numpy(), [1.0, 0.0, 0.0])
     shaped = dataclasses.replace(TdVNConfig(), **SHAPED_REWARD)
     np.testing.assert_allclose(tdvn_reward(reached, blocked, shaped).numpy(), [10.0, -0.1, -0.01], rtol=1e-6)
+
+
+# ------------------------------------------------------------------ the trainer and its policy
+
+from mgvn.scenes.graph import build_graph  # noqa: E402
+from mgvn.scenes.spec import small_room  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def room():
+    return build_graph(small_room(4, 3, 0))
+
+
+RUN = TdVNConfig(scene="Small", num_goals=2, num_envs=4, total_frames=400, checkpoint_every=200, seed=2,
+                 threads_per_worker=1)
+
+
+def test_a_resumed_run_equals_an_uninterrupted_one(room, tmp_path):
+    from mgvn.baselines.tdvn import train
+    from mgvn.runs import load_checkpoint
+
+    full = train(RUN, scene=room, progress=False)
+    ckpt = tmp_path / "tdvn.pt"
+    half = train(dataclasses.replace(RUN, total_frames=200), checkpoint=ckpt, scene=room, progress=False)
+    assert half.frames == 200 and load_checkpoint(ckpt)["frames"] == 200
+    resumed = train(RUN, checkpoint=ckpt, scene=room, progress=False)
+    assert resumed.frames == 400 and resumed.curve.tolist() == full.curve.tolist()
+    for a, b in zip(full.net.parameters(), resumed.net.parameters()):
+        assert torch.equal(a, b)
+    assert full.stats["updates"] == 400 // (RUN.t_max * RUN.num_envs)
+    with pytest.raises(ValueError, match="different configuration|differs"):
+        train(dataclasses.replace(RUN, lr=1e-3), checkpoint=ckpt, scene=room, progress=False)
+
+
+def test_the_policy_keeps_a_history_of_four_views_and_restarts_it_where_told(room):
+    from mgvn.baselines.tdvn import TdVNPolicy, network
+
+    torch.manual_seed(0)
+    policy = TdVNPolicy(network(RUN), room, greedy=True)
+    seen = []
+
+    def spy(hist_feats, goal_feats, scene):
+        seen.append(hist_feats.clone())
+        return torch.zeros(len(hist_feats), 3), torch.zeros(len(hist_feats))
+
+    policy.net.forward = spy
+    policy.reset(np.ones(2, dtype=bool))
+    expected = [[[5, 5, 5, 5], [7, 7, 7, 7]], [[5, 5, 5, 6], [7, 7, 7, 7]], [[5, 5, 6, 9], [7, 7, 7, 8]]]
+    for states, hist in zip(([5, 7], [6, 7], [9, 8]), expected):
+        policy.act(np.array(states), np.array([0, 0]), np.random.default_rng(0))
+        assert policy.hist.tolist() == hist
+        torch.testing.assert_close(seen[-1], policy.feats[torch.tensor(hist)])  # what the network was given
+    policy.reset(np.array([False, True]))  # environment 1 starts a new episode
+    policy.act(np.array([10, 3]), np.array([0, 0]), np.random.default_rng(0))
+    assert policy.hist.tolist() == [[5, 6, 9, 10], [3, 3, 3, 3]]
+
+
+def test_config_checks(room):
+    with pytest.raises(ValueError, match="feature_dim=8 but efficientnet-lite0 gives 1280"):
+        dataclasses.replace(RUN, feature_dim=8).validate(check_scene=False)
+    with pytest.raises(ValueError, match="method must be 'tdvn'"):
+        dataclasses.replace(RUN, method="a3c").validate(check_scene=False)
+    with pytest.raises(ValueError, match="cannot cover 4 scenes"):
+        TdVNConfig(scenes=("Bathroom", "Bedroom", "Kitchen", "LivingRoom"), num_envs=2).validate()
+
+
+def test_the_runner_trains_and_evaluates_a_tdvn_run_in_two_scenes(tmp_path):
+    import json
+
+    from mgvn.runner import result_path, run_grid
+
+    cfg = TdVNConfig(scenes=("Bathroom", "Bedroom"), num_goals=2, num_envs=4, total_frames=200, checkpoint_every=200,
+                     threads_per_worker=1)
+    run_grid([cfg], tmp_path, eval_frames=200, eval_episodes_per_goal=1, progress=False)
+    path = result_path(tmp_path, cfg)
+    assert path.name == "Bathroom+Bedroom-s0_2goals_tdvn_multibranch_seed0.json"
+    r = json.loads(path.read_text())
+    assert r["learner"] == "tdvn" and r["frames"] == 200 and set(r["final_eval_per_scene"]) == {"Bathroom-0", "Bedroom-0"}
+    assert r["train_stats"]["updates"] == 200 // (5 * 4)
+    assert r["config"]["scenes"] == ["Bathroom", "Bedroom"] and r["curve_frames"] == [2000]
+
+
+def test_the_fig7_grid_lists_tdvn_once_per_cell():
+    from mgvn.experiments import fig7_grid
+
+    cfgs = fig7_grid(frames={4: 1000, 1: 300}, seeds=(0, 1), scaling=(1,), methods=("tdvn",), num_envs=8)
+    assert all(isinstance(c, TdVNConfig) and c.num_envs == 8 for c in cfgs)
+    assert [(len(c.scenes), c.num_goals, c.seed) for c in cfgs] == [(4, 2, 0), (4, 4, 0), (1, 4, 0),
+                                                                     (4, 2, 1), (4, 4, 1), (1, 4, 1)]
+    assert [c.total_frames for c in cfgs[:3]] == [1000, 1000, 300]

@@ -76,7 +76,7 @@ from torch import nn
 
 from ..envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
 from ..nets import NUM_ACTIONS, Encoder
-from ..runs import (Progress, TrainResult, resume_from, observation_tensor, record_episodes,
+from ..runs import (Progress, TrainResult, env_state, load_env_state, resume_from, observation_tensor, record_episodes,
                     save_checkpoint, threads_for)
 from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
@@ -484,17 +484,11 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
 
 
 def _env_state(env, rng: np.random.Generator) -> dict:
-    return {"state": torch.from_numpy(env.state.copy()), "goal_index": torch.from_numpy(env.goal_index.copy()),
-            "steps": torch.from_numpy(env.steps.copy()), "env_rng": json.dumps(env.rng.bit_generator.state),
-            "rng": json.dumps(rng.bit_generator.state)}
+    return {**env_state(env), "rng": json.dumps(rng.bit_generator.state)}
 
 
 def _load_env_state(env, rng: np.random.Generator, d: dict) -> None:
-    env.state[:] = d["state"].numpy()
-    env.goal_index[:] = d["goal_index"].numpy()
-    env.goal = env.goals[env.goal_index]
-    env.steps[:] = d["steps"].numpy()
-    env.rng.bit_generator.state = json.loads(d["env_rng"])
+    load_env_state(env, d)
     rng.bit_generator.state = json.loads(d["rng"])
 
 

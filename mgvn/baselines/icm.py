@@ -226,6 +226,27 @@ def icm_losses(icm: ICM, obs_t: torch.Tensor, obs_tp1: torch.Tensor,
     return inverse_loss, forward_loss
 
 
+def rollout_losses(icm: ICM, table: torch.Tensor, states: torch.Tensor, next_states: torch.Tensor,
+                   actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """:func:`icm_losses` and the per-transition :func:`forward_error` of a rollout, encoding each view once.
+
+    ``table: (N, C, 42, 42)``: every view preprocessed (:meth:`ICM.preprocess`); ``states,
+    next_states, actions: (B,) long``: the transitions. Most views of a rollout appear twice
+    (reached at one step, acted in at the next), so ``phi`` runs on the distinct views only
+    and is gathered back: the same values and gradients as :func:`icm_losses`, about half
+    the convolutions. Returns ``(inverse_loss, forward_loss, errors)``, ``errors: (B,)`` with
+    gradient; ``eta * errors.detach()`` is :func:`intrinsic_reward`.
+    """
+    views, where = torch.unique(torch.cat([states, next_states]), return_inverse=True)
+    phi = icm.phi(table[views])[where]
+    phi_t, phi_tp1 = phi.chunk(2)
+    inverse_loss = F.cross_entropy(icm.inverse_logits(phi_t, phi_tp1), actions)
+    if not icm.cfg.forward_grad_to_features:
+        phi_t, phi_tp1 = phi_t.detach(), phi_tp1.detach()
+    errors = forward_error(icm, phi_t, phi_tp1, actions)
+    return inverse_loss, errors.mean(), errors
+
+
 def icm_loss(inverse_loss: torch.Tensor, forward_loss: torch.Tensor, cfg: ICMConfig) -> torch.Tensor:
     """The ICM's part of Eq. 7 with the code's scale: ``icm_coef * ((1 - beta) L_I + beta L_F)``."""
     return cfg.icm_coef * ((1 - cfg.beta) * inverse_loss + cfg.beta * forward_loss)

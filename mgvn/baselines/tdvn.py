@@ -31,28 +31,49 @@ reward                     binary: 1 at the goal, else 0           Rao et al. Se
                                                                    ``SHAPED_REWARD``
 =========================  ======================================  ============================
 
-**How the trainer will use it.** TdVN is a learner of its own (no LSTM, no images):
-one features table per scene, ``(N, D) float32`` (concatenated with global state ids
-for several scenes); per rollout, :func:`history_rows` turns the states visited into
-rows of that table, ``table[rows]: (T, B, 4, D)``; the goal's row ``table[goal]:
-(G, D)`` is tiled by :meth:`TdVNNet.forward`. Rewards come from :func:`tdvn_reward`, the
-returns and losses from :func:`mgvn.a3c.n_step_returns` and :func:`mgvn.a3c.a3c_losses`
-(``loss = policy_loss + value_coef * value_loss - ent_coef * entropy``, summed over a
-rollout's steps as in the code and divided by the ``B`` environments only, each standing
-for one of the code's threads: with RMSProp's epsilon 0.1 the step depends on the loss's
-scale), then one clip of the whole gradient and the RMSProp step
-(:class:`mgvn.a3c.SharedRMSprop` with ``eps_inside_sqrt=True``).
+**The trainer** (:func:`train`) is a learner of its own (no LSTM, no images): one
+features table per scene, ``(N, D) float32`` (:func:`mgvn.features.scene_features`,
+concatenated with global state ids for several scenes). Per rollout of ``t_max`` steps of
+``num_envs`` environments (environment ``e`` in scene ``e % S``):
+
+1. act without gradients: :func:`history_rows` turns the states visited into rows of the
+   table, ``table[rows]: (B, 4, D)`` per step; the goal's row is tiled by
+   :meth:`TdVNNet.forward`; each step's reward is :func:`tdvn_reward`;
+2. the network again on the whole rollout with gradients, the n-step returns
+   (:func:`mgvn.a3c.n_step_returns`) and the losses (:func:`mgvn.a3c.a3c_losses`):
+   ``loss = policy_loss + value_coef * value_loss - ent_coef * entropy``, summed over a
+   rollout's steps as in the code and divided by the ``B`` environments only, each standing
+   for one of the code's threads (with RMSProp's epsilon 0.1 the step depends on the loss's
+   scale);
+3. one clip of the whole gradient and the RMSProp step (:class:`mgvn.a3c.SharedRMSprop`
+   with ``eps_inside_sqrt=True``).
+
+Synchronous, like the generalisation learner: one process steps every environment, so a run
+is deterministic for a seed, also across a resume.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Sequence
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
+from ..features import BACKBONES, scene_features
 from ..nets import NUM_ACTIONS, BranchedLinear, as_route
+from ..runs import (Progress, TrainResult, env_state, load_env_state, record_episodes, resume_from, save_checkpoint,
+                    threads_for)
+from ..scenes.graph import SceneGraph, load_scene
+from ..scenes.spec import CATEGORIES
+
+METHOD = "tdvn"
 
 SHAPED_REWARD = {"goal_reward": 10.0, "step_reward": -0.01, "collision_reward": -0.1}
 """Zhu et al.'s own reward (``scene_loader.py``): ``dataclasses.replace(cfg, **SHAPED_REWARD)``."""
@@ -111,10 +132,81 @@ class TdVNConfig:
     collision_reward: float = 0.0
     """Reward of a blocked move (the pose does not change), instead of ``step_reward``."""
 
+    # -- the run (as the other learners' configs)
+    method: str = METHOD
+    """``tdvn``: the name of the runs of this learner."""
+    scene: str = "Bathroom"
+    """Scene category; not used when ``scenes`` is given."""
+    scenes: tuple[str, ...] | None = None
+    """Several scene categories, each with its own scene-specific layer (Sec. V-C); ``None``: the one ``scene``."""
+    scene_seed: int = 0
+    """Which generated room of the category."""
+    num_goals: int = 2
+    """Goals chosen spread over each room."""
+    goal_seed: int = 0
+    """Seed of the goal choice."""
+    backbone: str = "efficientnet-lite0"
+    """The frozen feature extractor (:data:`mgvn.features.BACKBONES`); its width must be ``feature_dim``."""
+    total_frames: int = 100_000
+    """Environment frames over all environments."""
+    num_envs: int = 16
+    """Environments stepped at once (the code's 20 threads, each one environment; here as many as A3C's 2 x 8)."""
+    seed: int = 0
+    """One seed for the network, the environments and the sampling of actions."""
+    threads_per_worker: int = 0
+    """torch threads; 0 = every core (speed only)."""
+    checkpoint_every: int = 50_000
+    """Frames between checkpoints."""
+    max_episode_steps: int = 5000
+    """The environment's step cap, as for every learner of Fig. 7 (treated as terminal, as A3C's)."""
+
+    num_workers = 1  # one synchronous learner: what the runner's executors read to size a run
+    multibranch = True  # a scene-specific layer per scene (the runner's run names read it)
+
+    def __post_init__(self):
+        if isinstance(self.scenes, list):  # e.g. read back from JSON
+            object.__setattr__(self, "scenes", tuple(self.scenes))
+
     @property
     def state_dim(self) -> int:
         """Input of the siamese layer: ``history * feature_dim``."""
         return self.history * self.feature_dim
+
+    @property
+    def scene_names(self) -> tuple[str, ...]:
+        return tuple(self.scenes) if self.scenes is not None else (self.scene,)
+
+    def validate(self, check_scene: bool = True) -> None:
+        """Refuse a configuration that cannot work, before anything trains."""
+        problems = []
+        if self.method != METHOD:
+            problems.append(f"method must be {METHOD!r}, got {self.method!r}")
+        if check_scene:
+            unknown = [s for s in self.scene_names if s not in CATEGORIES]
+            if unknown:
+                problems.append(f"unknown scene(s) {unknown} (choose from {', '.join(CATEGORIES)})")
+        if self.scenes is not None and (not self.scenes or len(set(self.scenes)) != len(self.scenes)):
+            problems.append(f"scenes must be distinct scene names, got {self.scenes!r}")
+        if self.backbone not in BACKBONES:
+            problems.append(f"backbone must be one of {', '.join(BACKBONES)}, got {self.backbone!r}")
+        elif BACKBONES[self.backbone].dim != self.feature_dim:
+            problems.append(f"feature_dim={self.feature_dim} but {self.backbone} gives {BACKBONES[self.backbone].dim}")
+        for name in ("total_frames", "num_envs", "t_max", "history", "checkpoint_every", "num_goals",
+                     "max_episode_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                problems.append(f"{name} must be a positive integer, got {v!r}")
+        if isinstance(self.num_envs, int) and self.num_envs < len(self.scene_names):
+            problems.append(f"num_envs={self.num_envs} cannot cover {len(self.scene_names)} scenes")
+        for name in ("lr", "rmsprop_eps", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1:
+            problems.append(f"gamma must be in (0, 1], got {self.gamma}")
+        if not 0 < self.rmsprop_alpha < 1:
+            problems.append(f"rmsprop_alpha must be in (0, 1), got {self.rmsprop_alpha}")
+        if problems:
+            raise ValueError("invalid TdVNConfig: " + "; ".join(problems))
 
 
 class TdVNNet(nn.Module):
@@ -189,3 +281,203 @@ def tdvn_reward(reached_goal: torch.Tensor, blocked: torch.Tensor, cfg: TdVNConf
     """
     other = torch.where(blocked, torch.tensor(cfg.collision_reward), torch.tensor(cfg.step_reward))
     return torch.where(reached_goal, torch.tensor(cfg.goal_reward), other).float()
+
+
+# ------------------------------------------------------------------ training
+
+def _prepare(cfg: TdVNConfig, scene):
+    """The scene (or :class:`SceneSet`), its features table ``(N, D)``, the goals (global ids) and the environments."""
+    cfg.validate(check_scene=scene is None)
+    if cfg.scenes is None:
+        scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
+        goals = resolve_goals(scene, None, cfg.num_goals, cfg.goal_seed)
+        env = BatchedNavigation(scene, goals, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
+        env_scene = np.zeros(cfg.num_envs, dtype=np.int64)
+        feats = scene_features(scene, cfg.backbone)
+    else:
+        scenes = scene if scene is not None else [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
+        scene = scenes if isinstance(scenes, SceneSet) else SceneSet(scenes)
+        if scene.num_scenes != len(cfg.scenes):
+            raise ValueError(f"cfg.scenes names {len(cfg.scenes)} scenes, {scene.num_scenes} were passed")
+        local = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scene.scenes]
+        env = MultiSceneNavigation(scene, local, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
+        goals, env_scene = env.goals, env.scene_of_env
+        feats = np.concatenate([scene_features(sc, cfg.backbone) for sc in scene.scenes])  # global ids
+    return scene, torch.tensor(np.asarray(feats, dtype=np.float32)), np.asarray(goals), env, \
+        torch.from_numpy(np.asarray(env_scene, dtype=np.int64))
+
+
+def network(cfg: TdVNConfig) -> TdVNNet:
+    """An untrained network of a run's shape: one scene-specific branch per scene."""
+    return TdVNNet(cfg, num_scenes=len(cfg.scene_names))
+
+
+def train(cfg: TdVNConfig, checkpoint: str | Path | None = None, progress: bool = True,
+          scene: SceneGraph | Sequence[SceneGraph] | SceneSet | None = None, callback=None) -> TrainResult:
+    """Train TdVN on ``cfg.scene`` (or ``cfg.scenes``); resume from ``checkpoint`` if it exists (module docstring).
+
+    ``scene``: a prebuilt scene (its name is then a label), or one per name of ``cfg.scenes``.
+    ``callback(frames, stats, net)``: called after every update. Deterministic for a seed, also
+    across a resume.
+    """
+    # -- setup: scene, features, environments, network, optimizer
+    from ..a3c import SharedRMSprop, a3c_losses, n_step_returns  # the A3C pieces (mgvn.a3c imports the baselines)
+
+    torch.set_num_threads(threads_for(1, cfg.threads_per_worker))
+    scene, feats, goals, env, env_scene = _prepare(cfg, scene)
+    torch.manual_seed(cfg.seed)
+    net = network(cfg)
+    params = list(net.parameters())
+    square_avg = SharedRMSprop.make_state(params)
+    optimizer = SharedRMSprop(params, square_avg, cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps, cfg.eps_inside_sqrt)
+    transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    T, B = cfg.t_max, cfg.num_envs
+    multi = isinstance(scene, SceneSet)
+    scene_curves = [[] for _ in range(scene.num_scenes)] if multi else None
+    frames, curve, prior_wall = 0, [], 0.0
+    stats = {"episodes": 0, "updates": 0}
+    hist = torch.zeros(B, cfg.history, dtype=torch.long)  # each environment's last views (rows of feats)
+    starts = torch.ones(B, dtype=torch.bool)  # an episode begins at the next step
+
+    ckpt = Path(checkpoint) if checkpoint else None
+    d = resume_from(ckpt, cfg)
+    if d is not None:
+        net.load_state_dict(d["model"])
+        for v, saved in zip(square_avg, d["square_avg"]):
+            v.copy_(saved)
+        frames, curve, stats, prior_wall = int(d["frames"]), list(d["curve"]), json.loads(d["stats"]), float(d["wall_time_s"])
+        if multi:
+            scene_curves = [list(c) for c in d["scene_curves"]]
+        load_env_state(env, d["env"])
+        gen.set_state(d["gen"])
+        hist, starts = d["history"], d["starts"]
+    start_time = time.time()
+
+    def elapsed() -> float:  # training wall time summed over every sitting of this run
+        return prior_wall + time.time() - start_time
+
+    def save() -> None:
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(ckpt, {
+            "model": net.state_dict(), "square_avg": [v.clone() for v in square_avg], "frames": int(frames),
+            "curve": [int(x) for x in curve], "stats": json.dumps(stats), "config": json.dumps(dataclasses.asdict(cfg)),
+            "wall_time_s": float(elapsed()), "env": env_state(env), "gen": gen.get_state(), "history": hist,
+            "starts": starts, **({"scene_curves": [[int(x) for x in c] for c in scene_curves]} if multi else {})})
+
+    # -- the main loop: a rollout without gradients, then one update on it
+    bar = Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
+    next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    goal_rows = torch.from_numpy(goals)
+    try:
+        while frames < cfg.total_frames:
+            rows = torch.empty(T, B, cfg.history, dtype=torch.long)
+            goal_slots, actions = torch.empty(T, B, dtype=torch.long), torch.empty(T, B, dtype=torch.long)
+            rewards, dones = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool)
+            reached_goals = 0
+            with torch.no_grad():
+                for t in range(T):
+                    state = torch.from_numpy(env.state.copy())
+                    hist = rows[t] = history_rows(state[None], starts[None], hist, cfg.history)[0]
+                    goal_slots[t] = torch.from_numpy(env.goal_index.copy())
+                    logits, _ = net(feats[hist], feats[goal_rows[goal_slots[t]]], env_scene)
+                    actions[t] = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
+                    a = actions[t].numpy()
+                    blocked = torch.from_numpy(transitions[env.state, a] == env.state)
+                    step = env.step(a)
+                    rewards[t] = tdvn_reward(torch.from_numpy(step.terminated), blocked, cfg)
+                    # as A3C's (read-cap-terminal): an episode cut by the step cap counts as terminal
+                    dones[t] = torch.from_numpy(step.terminated | step.truncated)
+                    reached_goals += int(step.terminated.sum())
+                    if multi:
+                        for k, c in enumerate(scene_curves):
+                            record_episodes(c, frames + (t + 1) * B, int(step.terminated[env.scene_of_env == k].sum()))
+                    record_episodes(curve, frames + (t + 1) * B, int(step.terminated.sum()))
+                    starts = dones[t].clone()
+                # bootstrap V(s_T, g_T); n_step_returns ignores it where the episode ended
+                last = history_rows(torch.from_numpy(env.state.copy())[None], starts[None], hist, cfg.history)[0]
+                _, bootstrap = net(feats[last], feats[goal_rows[torch.from_numpy(env.goal_index.copy())]], env_scene)
+            logits, values = net(feats[rows], feats[goal_rows[goal_slots]], env_scene.expand(T, B))
+            returns = n_step_returns(rewards, dones, bootstrap, cfg.gamma)  # Eq. 1 of Rao et al.
+            pl, vl, en = a3c_losses(logits, values, actions, returns)  # summed over the rollout's steps
+            loss = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / B  # per environment, as per thread in the code
+            for p in params:
+                p.grad = None
+            loss.backward()
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(params, cfg.max_grad_norm))
+            optimizer.step([p.grad for p in params])
+            frames += T * B
+            stats["episodes"] += reached_goals
+            stats["updates"] += 1
+            stats.update(loss=float(loss.detach()), entropy=float(en.detach()) / (T * B),
+                         value_loss=float(vl.detach()) / (T * B), grad_norm=grad_norm)
+            bar.update(T * B, curve)
+            if callback is not None:
+                callback(frames, stats, net)
+            if ckpt is not None and (frames >= next_ckpt or frames >= cfg.total_frames):
+                save()
+                next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    finally:
+        bar.close()
+    per_scene = None
+    if multi:
+        per_scene = np.array([c + [0] * (len(curve) - len(c)) for c in scene_curves], dtype=np.int64)
+    return TrainResult(cfg, net, goals, np.array(curve, dtype=np.int64), frames, elapsed(), stats,
+                       scene if multi else None, per_scene)
+
+
+def identity_without_unused_fields(identity: dict) -> dict:
+    """A run's identity (:func:`mgvn.runner.run_identity`) without ``scenes=None`` (a one-scene run)."""
+    return {k: v for k, v in identity.items() if not (k == "scenes" and v is None)}
+
+
+# ------------------------------------------------------------------ the trained policy
+
+class TdVNPolicy:
+    """A trained :class:`TdVNNet` as a policy in one scene (:mod:`mgvn.evaluation`): greedy or sampling.
+
+    It keeps each environment's last ``history`` views, as the network was trained on, and
+    starts a fresh history where :meth:`reset` is told an episode begins. ``branch``: the
+    scene's index among the run's scenes (its scene-specific layer; 0 with one scene).
+    """
+
+    def __init__(self, net: TdVNNet, scene: SceneGraph, greedy: bool = True, branch: int | None = None,
+                 backbone: str = "efficientnet-lite0"):
+        self.net, self.greedy, self.branch = net.eval(), greedy, int(branch or 0)
+        self.feats = torch.tensor(np.asarray(scene_features(scene, backbone), dtype=np.float32))
+        self.hist, self.starts = None, None
+
+    @classmethod
+    def make(cls, net, scene, greedy: bool = True, branch: int | None = None) -> "TdVNPolicy":
+        """The runner's policy factory."""
+        return cls(net, scene, greedy, branch, getattr(net.cfg, "backbone", "efficientnet-lite0"))
+
+    def reset(self, mask: np.ndarray) -> None:
+        mask = torch.as_tensor(np.asarray(mask, dtype=bool))
+        if self.hist is None or len(self.hist) != len(mask):
+            self.hist = torch.zeros(len(mask), self.net.cfg.history, dtype=torch.long)
+            self.starts = torch.ones(len(mask), dtype=torch.bool)
+        else:
+            self.starts = self.starts | mask
+
+    @torch.no_grad()
+    def _logits(self, states, goals) -> torch.Tensor:
+        if self.hist is None or len(self.hist) != len(states):
+            self.reset(np.ones(len(states), dtype=bool))
+        s = torch.as_tensor(np.asarray(states, dtype=np.int64))
+        self.hist = history_rows(s[None], self.starts[None], self.hist, self.net.cfg.history)[0]
+        self.starts = torch.zeros(len(states), dtype=torch.bool)
+        g = torch.as_tensor(np.asarray(goals, dtype=np.int64))
+        logits, _ = self.net(self.feats[self.hist], self.feats[g], self.branch)
+        return logits
+
+    def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
+        from ..evaluation import sample_rows
+
+        logits = self._logits(states, goals)
+        if self.greedy:
+            return logits.argmax(-1).numpy()
+        return sample_rows(F.softmax(logits, -1).numpy().astype(np.float64), rng)
+
+    def action_probs(self, states, goals) -> np.ndarray:
+        return F.softmax(self._logits(states, goals), -1).numpy()
