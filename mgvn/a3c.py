@@ -839,7 +839,9 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     does so).
 
     With ``cfg.num_workers == 1`` the learner runs in this process and the run
-    is bit-reproducible for a fixed seed (also across a resume). With more,
+    is bit-reproducible for a fixed seed (also across a resume) when it is started with
+    the same number of torch threads set (the orthogonal initialisation, computed before
+    the learner sets its own threads, rounds differently with another number). With more,
     workers are separate processes updating one shared model asynchronously
     (A3C; not bit-reproducible).
 
@@ -849,10 +851,6 @@ def train(cfg: A3CConfig, checkpoint: str | Path | None = None, progress: bool =
     modify the network.
     """
     scene, goals = _prepare(cfg, scene)
-    if cfg.num_workers == 1:
-        # before the initialisation: the orthogonal one's QR rounds differently with another number of
-        # threads, so a synchronous run would depend on the threads its caller left set
-        torch.set_num_threads(_threads(cfg))
     torch.manual_seed(cfg.seed)
     net = MultigoalNet(init=cfg.init, branches=cfg.num_branches)
     flatten_parameters_(net)  # the shared model as one tensor (mgvn.flatparams)

@@ -219,6 +219,7 @@ def test_curiosity_adds_the_bonus_of_the_icm_before_its_step_and_then_steps_only
 
 
 def test_a3c_trainer_with_icm_resumes_bit_identically_and_returns_the_icm(tmp_path):
+    torch.set_num_threads(1)  # the threads the runs leave set: the same initialisation for each (train's docstring)
     full = train(ICM_RUN, progress=False)
     ckpt = tmp_path / "icm.pt"
     train(dataclasses.replace(ICM_RUN, total_frames=200), checkpoint=ckpt, progress=False)

@@ -366,6 +366,9 @@ def train(cfg: TdVNConfig, checkpoint: str | Path | None = None, progress: bool 
             "starts": starts, **({"scene_curves": [[int(x) for x in c] for c in scene_curves]} if multi else {})})
 
     # -- the main loop: a rollout without gradients, then one update on it
+    # DEVIATION: Zhu et al. run 20 asynchronous threads of one environment each; here one synchronous
+    # learner steps num_envs environments, the loss of a rollout divided by their number, so each
+    # environment's share of a step is one thread's. (book: How we read the paper, read-tdvn-learner)
     bar = Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     goal_rows = torch.from_numpy(goals)
