@@ -195,3 +195,14 @@ def test_the_fig7_grid_lists_tdvn_once_per_cell():
     assert [(len(c.scenes), c.num_goals, c.seed) for c in cfgs] == [(4, 2, 0), (4, 4, 0), (1, 4, 0),
                                                                      (4, 2, 1), (4, 4, 1), (1, 4, 1)]
     assert [c.total_frames for c in cfgs[:3]] == [1000, 1000, 300]
+
+
+def test_heads_on_a_goal_embedded_once_equal_the_forward_pass():
+    torch.manual_seed(1)
+    net = TdVNNet(SMALL, num_scenes=2)
+    state, goals = torch.randn(6, 4, 8), torch.randn(3, 8)
+    slots, scene = torch.tensor([0, 2, 1, 1, 0, 2]), torch.tensor([0, 1, 1, 0, 0, 1])
+    a = net(state, goals[slots], scene)
+    b = net.heads(state, net.embed_goal(goals)[slots], scene)
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x, y)

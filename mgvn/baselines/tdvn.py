@@ -240,9 +240,20 @@ class TdVNNet(nn.Module):
         here, as the code stacks the target view) or already stacked ``(..., 4, D)``.
         ``scene``: the scene of every sample, an ``int`` or a ``long`` tensor ``(...)``.
         """
-        if goal.dim() == state_history.dim() - 1:
-            goal = goal.unsqueeze(-2).expand(*goal.shape[:-1], self.cfg.history, goal.shape[-1])
-        h = F.relu(self.fusion(torch.cat([self.embed(state_history), self.embed(goal)], dim=-1)))
+        stacked = goal.dim() == state_history.dim()
+        return self.heads(state_history, self.embed(goal) if stacked else self.embed_goal(goal), scene)
+
+    def embed_goal(self, goal: torch.Tensor) -> torch.Tensor:
+        """The target's embedding: its features ``(..., D)``, tiled ``history`` times -> ``(..., embed_dim)``.
+
+        The trainer embeds each goal once per rollout and indexes the result (:meth:`heads`).
+        """
+        return self.embed(goal.unsqueeze(-2).expand(*goal.shape[:-1], self.cfg.history, goal.shape[-1]))
+
+    def heads(self, state_history: torch.Tensor, goal_embedding: torch.Tensor, scene=0
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward` from the target's embedding ``(..., embed_dim)`` (:meth:`embed_goal`)."""
+        h = F.relu(self.fusion(torch.cat([self.embed(state_history), goal_embedding], dim=-1)))
         route = as_route(scene, self.num_scenes)  # computed once for the three branched layers
         z = F.relu(self.scene_fc(h, route))
         return self.policy(z, route), self.value(z, route).squeeze(-1)
@@ -371,7 +382,7 @@ def train(cfg: TdVNConfig, checkpoint: str | Path | None = None, progress: bool 
     # environment's share of a step is one thread's. (book: How we read the paper, read-tdvn-learner)
     bar = Progress(cfg.total_frames, frames, progress, f"{cfg.method} {scene.name} {len(goals)} goals")
     next_ckpt = (frames // cfg.checkpoint_every + 1) * cfg.checkpoint_every
-    goal_rows = torch.from_numpy(goals)
+    goal_feats = feats[torch.from_numpy(goals)]  # (G, D)
     try:
         while frames < cfg.total_frames:
             rows = torch.empty(T, B, cfg.history, dtype=torch.long)
@@ -379,11 +390,12 @@ def train(cfg: TdVNConfig, checkpoint: str | Path | None = None, progress: bool 
             rewards, dones = torch.empty(T, B), torch.empty(T, B, dtype=torch.bool)
             reached_goals = 0
             with torch.no_grad():
+                goal_emb = net.embed_goal(goal_feats)  # (G, embed_dim): each goal once per rollout
                 for t in range(T):
                     state = torch.from_numpy(env.state.copy())
                     hist = rows[t] = history_rows(state[None], starts[None], hist, cfg.history)[0]
                     goal_slots[t] = torch.from_numpy(env.goal_index.copy())
-                    logits, _ = net(feats[hist], feats[goal_rows[goal_slots[t]]], env_scene)
+                    logits, _ = net.heads(feats[hist], goal_emb[goal_slots[t]], env_scene)
                     actions[t] = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
                     a = actions[t].numpy()
                     blocked = torch.from_numpy(transitions[env.state, a] == env.state)
@@ -399,8 +411,8 @@ def train(cfg: TdVNConfig, checkpoint: str | Path | None = None, progress: bool 
                     starts = dones[t].clone()
                 # bootstrap V(s_T, g_T); n_step_returns ignores it where the episode ended
                 last = history_rows(torch.from_numpy(env.state.copy())[None], starts[None], hist, cfg.history)[0]
-                _, bootstrap = net(feats[last], feats[goal_rows[torch.from_numpy(env.goal_index.copy())]], env_scene)
-            logits, values = net(feats[rows], feats[goal_rows[goal_slots]], env_scene.expand(T, B))
+                _, bootstrap = net.heads(feats[last], goal_emb[torch.from_numpy(env.goal_index.copy())], env_scene)
+            logits, values = net.heads(feats[rows], net.embed_goal(goal_feats)[goal_slots], env_scene.expand(T, B))
             returns = n_step_returns(rewards, dones, bootstrap, cfg.gamma)  # Eq. 1 of Rao et al.
             pl, vl, en = a3c_losses(logits, values, actions, returns)  # summed over the rollout's steps
             loss = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / B  # per environment, as per thread in the code

@@ -1,0 +1,108 @@
+"""Frames per second of every learner of Fig. 7, side by side in one run, at the grid's settings.
+
+Each learner trains in the four scenes at once with 4 goals per scene, as the Fig. 7 grid
+runs it (:func:`mgvn.experiments.fig7_grid`): InvDM+MgCl (single-branch and multibranch)
+and A3C and ICM with 2 asynchronous workers of 8 environments, DQN and DQN+HER with one
+environment per scene, TdVN with one synchronous learner of 16 environments. Each
+measurement is a fresh process; the learners take turns, ``--repeats`` rounds, so that drift
+on the machine hits all alike. Frames per second are counted from the first 10% of the
+frames (start-up, warm-up; DQN's learning starts at 10,000 frames, so its frames are at
+least 12,000) to the end. Run it with nothing else on the cores.
+
+    python benchmarks/bench_learners.py [--frames 20000] [--repeats 2] [--methods ...]
+
+Writes ``benchmarks/results/learners.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+# (label, fig7 method, fig7 model)
+LEARNERS = (("invdm+mgcl single-branch", "invdm+mgcl", "single-branch"),
+            ("invdm+mgcl multibranch", "invdm+mgcl", "multibranch"),
+            ("a3c", "a3c", "single-branch"),
+            ("icm", "icm", "single-branch"),
+            ("dqn", "dqn", "single-branch"),
+            ("dqn+her", "dqn+her", "single-branch"),
+            ("tdvn", "tdvn", "single-branch"))
+DQN_MIN_FRAMES = 12_000  # past DQN's learning_starts (10,000), so its gradient steps are measured
+
+# Runs in a fresh process; prints one JSON line.
+_TRAIN_FPS = textwrap.dedent("""
+    import dataclasses, json, sys, time
+    from mgvn.experiments import fig7_grid
+    from mgvn.runner import learner_for
+    method, model, frames = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    cfg = fig7_grid(frames={4: frames}, seeds=(0,), goal_counts=(4,), scaling=(), models=(model,),
+                    methods=(method,))[0]
+    cfg = dataclasses.replace(cfg, checkpoint_every=10**9)
+    marks = []
+    spec = learner_for(cfg)
+    t0 = time.perf_counter()
+    spec.train(cfg, progress=False, callback=lambda f, s, net: marks.append((time.perf_counter(), f)))
+    start = next(m for m in marks if m[1] >= frames // 10)
+    end = marks[-1]
+    print(json.dumps({"learner": spec.name, "fps": (end[1] - start[1]) / (end[0] - start[0]),
+                      "frames": end[1] - start[1], "seconds": end[0] - start[0],
+                      "process_seconds": time.perf_counter() - t0}))
+""")
+
+
+def _run(method: str, model: str, frames: int) -> dict:
+    out = subprocess.run([sys.executable, "-c", _TRAIN_FPS, method, model, str(frames)], cwd=ROOT,
+                         capture_output=True, text=True, check=False,
+                         env={**os.environ, "PYTHONPATH": str(ROOT), "MGVN_PROGRESS": "0"})
+    if out.returncode != 0:
+        raise RuntimeError(f"{method} ({model}) failed:\n{out.stderr[-3000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=20_000, help="training frames per measurement")
+    ap.add_argument("--repeats", type=int, default=2, help="rounds over the learners (their mean is reported)")
+    ap.add_argument("--methods", nargs="+", default=[label for label, _, _ in LEARNERS],
+                    choices=[label for label, _, _ in LEARNERS])
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "learners.json"))
+    a = ap.parse_args(argv)
+    chosen = [x for x in LEARNERS if x[0] in a.methods]
+    runs: dict[str, list[dict]] = {label: [] for label, _, _ in chosen}
+    for r in range(a.repeats):
+        for label, method, model in chosen:
+            frames = max(a.frames, DQN_MIN_FRAMES) if method.startswith("dqn") else a.frames
+            res = _run(method, model, frames)
+            runs[label].append(res)
+            print(f"round {r + 1}: {label:26s} {res['fps']:7.0f} frames/s ({res['frames']:,} frames, "
+                  f"{res['seconds']:.1f} s)", flush=True)
+    summary = {label: {"fps_mean": float(np.mean([x["fps"] for x in rs])),
+                       "fps_each": [round(x["fps"], 1) for x in rs]} for label, rs in runs.items()}
+    base = summary.get("a3c", {}).get("fps_mean")
+    print("\nlearner                     frames/s   vs A3C")
+    for label, s in summary.items():
+        ratio = f"{s['fps_mean'] / base:6.2f}x" if base else "   n/a"
+        print(f"{label:26s} {s['fps_mean']:9.0f}   {ratio}")
+    payload = {"benchmark": "learners", "frames": a.frames, "repeats": a.repeats, "summary": summary, "runs": runs,
+               "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
+               "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                        text=True).stdout.strip(),
+               "date": time.strftime("%Y-%m-%d %H:%M:%S")}
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out).write_text(json.dumps(payload, indent=1) + "\n")
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
