@@ -203,7 +203,9 @@ class BatchedNavigation:
     Episodes that end are reset on the spot (random start, the next goal in turn:
     every environment cycles through all goals, as the paper's threads do,
     Sec. V). Observations are gathered on demand from the scene's single table:
-    ``observation()`` is ``(B, 84, 84, 3) uint8``.
+    ``observation()`` is ``(B, 84, 84, 3) uint8``. :class:`MultiSceneNavigation` steps the
+    same way in several scenes; it changes where a start is drawn (:meth:`_draw_starts`)
+    and which goal comes next (:meth:`_next_goal_index`).
     """
 
     def __init__(self, scene: SceneGraph, goals: Sequence[int], num_envs: int, seed: int = 0,
@@ -216,6 +218,7 @@ class BatchedNavigation:
         self.max_episode_steps = _check_int("max_episode_steps", max_episode_steps)
         self.rng = np.random.default_rng(_check_int("seed", seed))
         self._T = np.ascontiguousarray(scene.transitions)
+        self._views = scene.observations
         # a start must be able to reach its goal (imported scenes may have several components)
         self._can_start = scene.distances[:, self.goals] > 0  # (N, G) bool
         self.goal_index = np.arange(self.num_envs) % len(self.goals)
@@ -224,26 +227,33 @@ class BatchedNavigation:
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self._reset_where(np.ones(self.num_envs, dtype=bool))
 
+    def _draw_starts(self, idx: np.ndarray) -> np.ndarray:
+        """Random start states for the environments ``idx``, before the check that they can reach their goals."""
+        return self.rng.integers(0, self.scene.num_states, size=len(idx))
+
+    def _next_goal_index(self, done: np.ndarray) -> np.ndarray:
+        """The goal slot each environment where ``done`` takes next: the next of all goals, in turn."""
+        return (self.goal_index[done] + 1) % len(self.goals)
+
     def _reset_where(self, mask: np.ndarray) -> None:
         idx = np.flatnonzero(mask)
         if len(idx) == 0:
             return
-        N = self.scene.num_states
-        start = self.rng.integers(0, N, size=len(idx))
+        start = self._draw_starts(idx)
         # a start on the goal itself (an empty episode) or one that cannot reach it is redrawn
         gi = self.goal_index[idx]
         clash = ~self._can_start[start, gi]
         while clash.any():
-            start[clash] = self.rng.integers(0, N, size=int(clash.sum()))
+            start[clash] = self._draw_starts(idx[clash])
             clash = ~self._can_start[start, gi]
         self.state[idx] = start
         self.steps[idx] = 0
 
     def observation(self) -> np.ndarray:
-        return self.scene.observations[self.state]
+        return self._views[self.state]
 
     def goal_observation(self) -> np.ndarray:
-        return self.scene.observations[self.goal]
+        return self._views[self.goal]
 
     def step(self, actions: np.ndarray) -> BatchStep:
         """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
@@ -256,7 +266,7 @@ class BatchedNavigation:
         prev_goal = self.goal.copy()
         done = terminated | truncated
         if done.any():
-            self.goal_index[done] = (self.goal_index[done] + 1) % len(self.goals)
+            self.goal_index[done] = self._next_goal_index(done)
             self.goal[done] = self.goals[self.goal_index[done]]
             self._reset_where(done)
         return BatchStep(self.state.copy(), reward, terminated, truncated, self.goal.copy(), prev_goal)
@@ -325,7 +335,7 @@ class SceneSet:
         return scene, states - self.offsets[scene]
 
 
-class MultiSceneNavigation:
+class MultiSceneNavigation(BatchedNavigation):
     """``num_envs`` navigation episodes in several scenes, stepped at once by table lookup.
 
     Environment ``b`` is environment ``e = env_offset + b`` of a run (a learner of rank
@@ -365,6 +375,7 @@ class MultiSceneNavigation:
             raise ValueError(f"env_offset must be >= 0, got {env_offset}")
         self.scene_of_env = env % S  # (B,)
         self._T = scene_set.transitions
+        self._views = scene_set.observations
         self._sizes = np.diff(scene_set.offsets)  # (S,)
         # _can_start[state, slot]: a start from which goal `slot` can be reached (same scene, not the goal)
         self._can_start = np.zeros((scene_set.num_states, len(self.goals)), dtype=bool)
@@ -379,45 +390,15 @@ class MultiSceneNavigation:
         self._reset_where(np.ones(self.num_envs, dtype=bool))
 
     def _draw_starts(self, idx: np.ndarray) -> np.ndarray:
+        """A random state of each environment's own scene (global ids)."""
         scene = self.scene_of_env[idx]
         return self.scene_set.offsets[scene] + self.rng.integers(0, self._sizes[scene])
 
-    def _reset_where(self, mask: np.ndarray) -> None:
-        idx = np.flatnonzero(mask)
-        if len(idx) == 0:
-            return
-        start = self._draw_starts(idx)
-        gi = self.goal_index[idx]
-        clash = ~self._can_start[start, gi]  # on the goal itself, or cannot reach it: drawn again
-        while clash.any():
-            start[clash] = self._draw_starts(idx[clash])
-            clash = ~self._can_start[start, gi]
-        self.state[idx] = start
-        self.steps[idx] = 0
-
-    def observation(self) -> np.ndarray:
-        return self.scene_set.observations[self.state]
-
-    def goal_observation(self) -> np.ndarray:
-        return self.scene_set.observations[self.goal]
-
-    def step(self, actions: np.ndarray) -> BatchStep:
-        """Step every environment by ``actions: (B,)`` integers in {0, 1, 2}."""
-        actions = _check_actions(actions, self.num_envs)
-        self.state = self._T[self.state, actions]
-        self.steps += 1
-        terminated = self.state == self.goal
-        truncated = ~terminated & (self.steps >= self.max_episode_steps)
-        reward = terminated.astype(np.float32)
-        prev_goal = self.goal.copy()
-        done = terminated | truncated
-        if done.any():
-            scene = self.scene_of_env[done]
-            first, count = self.goal_first[scene], self.goal_count[scene]
-            self.goal_index[done] = first + (self.goal_index[done] - first + 1) % count  # the next goal of its scene
-            self.goal[done] = self.goals[self.goal_index[done]]
-            self._reset_where(done)
-        return BatchStep(self.state.copy(), reward, terminated, truncated, self.goal.copy(), prev_goal)
+    def _next_goal_index(self, done: np.ndarray) -> np.ndarray:
+        """The next goal of each environment's own scene, in turn."""
+        scene = self.scene_of_env[done]
+        first, count = self.goal_first[scene], self.goal_count[scene]
+        return first + (self.goal_index[done] - first + 1) % count
 
 
 def register_envs() -> None:

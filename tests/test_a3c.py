@@ -9,6 +9,7 @@ import torch
 from mgvn.a3c import A3CConfig, SharedRMSprop, a3c_losses, load_checkpoint, n_step_returns, train
 from mgvn.invdm import invdm_batch, invdm_loss
 from mgvn.nets import MultigoalNet
+from mgvn.runs import threads_for
 
 
 def test_n_step_returns_hand_computed():
@@ -117,7 +118,14 @@ TINY = A3CConfig(scene="Bathroom", num_goals=2, method="invdm+mgcl", num_workers
                  total_frames=400, checkpoint_every=200, seed=3)
 
 
+def _threads_as_the_runs_leave_them():
+    """A synchronous run is bit-reproducible when started with the same torch threads (``train``'s docstring):
+    those its learner sets, whatever an earlier test left."""
+    torch.set_num_threads(threads_for(1, TINY.threads_per_worker))
+
+
 def test_synchronous_mode_is_bit_reproducible():
+    _threads_as_the_runs_leave_them()
     a = train(TINY, progress=False)
     b = train(TINY, progress=False)
     for pa, pb in zip(a.net.parameters(), b.net.parameters()):
@@ -126,6 +134,7 @@ def test_synchronous_mode_is_bit_reproducible():
 
 
 def test_a_killed_run_resumes_from_its_checkpoint_and_matches_an_unbroken_run(tmp_path):
+    _threads_as_the_runs_leave_them()
     full = train(TINY, progress=False)
     ckpt = tmp_path / "run.pt"
     half = train(dataclasses.replace(TINY, total_frames=200), checkpoint=ckpt, progress=False)

@@ -210,4 +210,4 @@ def test_the_fig7_grid_lists_the_dqn_baselines_single_branch_with_one_environmen
     assert all(c.checkpoint_every == 500 for c in dqn)  # the overrides DQNConfig has
     assert "Bathroom+Bedroom+Kitchen+LivingRoom-s0_2goals_dqn+her_single-branch_seed0" in names
     with pytest.raises(ValueError, match="unknown method"):
-        fig7_grid({4: 1000}, methods=("icm",))
+        fig7_grid({4: 1000}, methods=("sarsa",))

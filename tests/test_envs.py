@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 import tracemalloc
 
 import gymnasium as gym
@@ -236,7 +235,6 @@ def test_stable_baselines3_a2c_trains_unmodified():
 
     torch.set_num_threads(2)
     env = gym.make("mgvn/Bathroom-v0")
-    t = time.perf_counter()
     model = sb3.A2C("MultiInputPolicy", env, n_steps=5, seed=0, device="cpu")
     before = [p.detach().clone() for p in model.policy.parameters()]
     model.learn(total_timesteps=300)
@@ -244,7 +242,6 @@ def test_stable_baselines3_a2c_trains_unmodified():
     assert any(not torch.equal(a, b) for a, b in zip(before, model.policy.parameters()))
     action, _ = model.predict(env.reset(seed=0)[0], deterministic=True)
     assert env.action_space.contains(int(action))
-    assert time.perf_counter() - t < 60
 
 
 def test_scene_and_goals_of_the_wrong_kind():

@@ -235,6 +235,7 @@ def test_the_learner_counts_episodes_per_scene_and_they_add_up(rooms):
 @pytest.mark.parametrize("multibranch", [True, False])
 def test_the_synchronous_multi_scene_learner_resumes_bit_identically(rooms, tmp_path, multibranch):
     cfg = _cfg(rooms, multibranch=multibranch)
+    torch.set_num_threads(cfg.threads_per_worker)  # the threads the runs leave set (train's docstring)
     full = train(cfg, scene=rooms, progress=False)
     again = train(cfg, scene=rooms, progress=False)
     ckpt = tmp_path / "run.pt"
