@@ -270,7 +270,8 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
                         f"{' '.join(map(str, FIG7_SCALING))}); none leaves the study out")
     g.add_argument("--models", nargs="*", default=None, choices=list(FIG7_MODELS))
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG7_METHODS),
-                   help=f"methods of the grid (default {FIG7_METHOD}); icm, dqn and dqn+her are single-branch only")
+                   help=f"methods of the grid (default {FIG7_METHOD}); icm, dqn, dqn+her and tdvn are one run per cell "
+                        "(listed with the single-branch model; tdvn has its own scene-specific layers)")
     _add_grid_run_args(g)
 
 
