@@ -356,3 +356,86 @@ def check_matching_label(fn) -> str:
         got, want = int(fn(d)), matching_label(d)
         assert got == want, f"distance {d}: got label {got}, expected {want}"
     return "matching labels: all 201 distances (0 to 200) agree with mgvn.generalisation.matching_label"
+
+
+# ------------------------------------------------------------------ Fig. 7's baselines (chapter 6)
+
+def check_intrinsic_reward(fn) -> str:
+    """``fn(predicted (B, D), actual (B, D), eta) -> (B,)``: ICM's bonus ``eta / 2 * ||predicted - actual||^2``.
+
+    Pathak et al. Eq. 6 as :func:`mgvn.baselines.icm.forward_error` computes it (times ``eta``):
+    one value per transition, the squared error summed over the features (not averaged),
+    and halved.
+    """
+    from .baselines.icm import ICM, forward_error
+
+    cases = [(torch.tensor([[1.0, 2.0], [0.0, 0.0]]), torch.tensor([[0.0, 0.0], [0.0, 3.0]]), 0.1)]  # 0.25, 0.45
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        b, d = int(rng.integers(1, 6)), int(rng.integers(1, 300))
+        cases.append((torch.tensor(rng.normal(size=(b, d))), torch.tensor(rng.normal(size=(b, d))),
+                      float(rng.uniform(0.001, 1.0))))
+
+    class _Given(ICM):  # forward_error reads the prediction from the ICM: hand it the case's prediction
+        def __init__(self, predicted):
+            torch.nn.Module.__init__(self)
+            self._p = predicted
+
+        def predict_next(self, phi_t, actions):
+            return self._p
+
+    for k, (pred, actual, eta) in enumerate(cases):
+        want = eta * forward_error(_Given(pred), actual, actual, torch.zeros(len(pred), dtype=torch.long))
+        got = torch.as_tensor(fn(pred.clone(), actual.clone(), eta), dtype=want.dtype)
+        assert got.shape == want.shape, (f"case {k}: shape {tuple(got.shape)}, expected {tuple(want.shape)} "
+                                         "(one bonus per transition)")
+        assert torch.allclose(got, want, rtol=1e-5, atol=1e-9), (
+            f"case {k} (B={pred.shape[0]}, D={pred.shape[1]}, eta={eta:.3g}): got "
+            f"{np.round(got.numpy(), 5).tolist()}, expected {np.round(want.numpy(), 5).tolist()}")
+    return f"ICM's intrinsic reward: all {len(cases)} cases agree with eta * mgvn.baselines.icm.forward_error"
+
+
+def future_relabels(next_states, goal_candidates=None) -> list[tuple[int, int, float]]:
+    """Every ``(step, goal, reward)`` that HER's "future" strategy can draw for one episode, in order.
+
+    Step ``t`` may take as its goal the state reached at any step ``j >= t`` (itself included)
+    that qualifies as a goal (``goal_candidates``; ``None``: any state), each distinct goal once;
+    the reward is 1 when step ``t``'s own next state is that goal. :func:`mgvn.baselines.her.her_relabel`
+    draws ``k`` of them per step.
+    """
+    nxt = [int(s) for s in next_states]
+    ok = (lambda s: True) if goal_candidates is None else (lambda s, c=set(map(int, goal_candidates)): s in c)
+    out = []
+    for t in range(len(nxt)):
+        for g in sorted({s for s in nxt[t:] if ok(s)}):
+            out.append((t, g, 1.0 if nxt[t] == g else 0.0))
+    return out
+
+
+def _her_cases(rng):
+    yield [4, 5, 6], None
+    yield [4, 5, 6, 5], [5]
+    yield [2, 2, 7], [2, 7, 9]
+    yield [3, 8, 1], [9]  # no state qualifies: nothing to relabel
+    for _ in range(30):
+        T = int(rng.integers(1, 10))
+        cand = None if rng.random() < 0.3 else sorted(rng.choice(10, size=int(rng.integers(1, 6)), replace=False).tolist())
+        yield rng.integers(0, 10, T).tolist(), cand
+
+
+def check_her_future(fn) -> str:
+    """``fn(next_states, goal_candidates) -> list of (step, goal, reward)``: every relabelling HER's "future" may draw.
+
+    Compared, as sets, with :func:`future_relabels`. The goal of step ``t`` comes from the
+    states reached at steps ``j >= t``: at ``j = t`` the relabelled transition reaches its
+    goal, the rewarded transitions HER exists for.
+    """
+    rng = np.random.default_rng(8)
+    cases = list(_her_cases(rng))
+    for k, (nxt, cand) in enumerate(cases):
+        want = {(t, g, float(r)) for t, g, r in future_relabels(nxt, cand)}
+        got = {(int(t), int(g), float(r)) for t, g, r in fn(list(nxt), None if cand is None else list(cand))}
+        where = f"case {k}: next_states={nxt}, goal_candidates={cand}"
+        assert got <= want, f"{where}\nthese cannot be drawn: {sorted(got - want)}"
+        assert got == want, f"{where}\nmissing: {sorted(want - got)}"
+    return f"HER 'future' relabelling: all {len(cases)} episodes agree with mgvn.exercises.future_relabels"

@@ -242,3 +242,47 @@ def test_frames_to_reach_dated_by_the_first_window_is_rejected():
 def test_frames_to_reach_with_a_strict_comparison_is_rejected():
     with pytest.raises(AssertionError, match="got None"):
         exercises.check_frames_to_reach(lambda r, f: _reach(r, f, "strict"))
+
+
+# ------------------------------------------------------------------ Fig. 7's baselines (chapter 6)
+
+def test_the_icm_bonus_checker_accepts_eq_6_and_rejects_near_misses():
+    assert "agree" in exercises.check_intrinsic_reward(lambda p, a, eta: eta / 2 * ((p - a) ** 2).sum(-1))
+    wrong = {
+        "averaged over the features": lambda p, a, eta: eta / 2 * ((p - a) ** 2).mean(-1),
+        "not halved": lambda p, a, eta: eta * ((p - a) ** 2).sum(-1),
+        "the norm, not its square": lambda p, a, eta: eta / 2 * (p - a).norm(dim=-1),
+        "one number for the batch": lambda p, a, eta: eta / 2 * ((p - a) ** 2).sum(-1).mean(),
+    }
+    for name, fn in wrong.items():
+        with pytest.raises(AssertionError):
+            exercises.check_intrinsic_reward(fn)
+
+
+def test_the_her_checker_agrees_with_her_relabel_and_rejects_near_misses():
+    from mgvn.baselines.her import her_relabel
+
+    rng = np.random.default_rng(0)
+    for nxt, cand in [([4, 5, 6, 5], [5]), ([1, 2, 3, 4, 5, 6], None), ([2, 2, 7], [2, 7, 9]), ([3, 8], [9])]:
+        rl = her_relabel(nxt, 60, rng, "future", cand)  # many draws: every possible relabelling appears
+        drawn = {(int(t), int(g), float(r)) for t, g, r in zip(rl.steps, rl.goals, rl.rewards)}
+        assert drawn == set(exercises.future_relabels(nxt, cand))
+    assert "agree" in exercises.check_her_future(exercises.future_relabels)
+
+    def strictly_later(nxt, cand):  # j > t: never the rewarded transition
+        ok = (lambda s: True) if cand is None else (lambda s: s in cand)
+        return [(t, g, float(nxt[t] == g)) for t in range(len(nxt)) for g in set(nxt[t + 1:]) if ok(g)]
+
+    def whole_episode(nxt, cand):  # states before t too
+        ok = (lambda s: True) if cand is None else (lambda s: s in cand)
+        return [(t, g, float(nxt[t] == g)) for t in range(len(nxt)) for g in set(nxt) if ok(g)]
+
+    def any_state(nxt, cand):  # ignores which states may serve as goals
+        return exercises.future_relabels(nxt, None)
+
+    def never_rewarded(nxt, cand):
+        return [(t, g, 0.0) for t, g, _ in exercises.future_relabels(nxt, cand)]
+
+    for fn in (strictly_later, whole_episode, any_state, never_rewarded):
+        with pytest.raises(AssertionError):
+            exercises.check_her_future(fn)
