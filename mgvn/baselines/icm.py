@@ -40,8 +40,8 @@ gradient scale, so the factor 10 does not make the ICM learn 10 times faster: wh
 changes is how often the ICM's gradient reaches the clip at 40. ``ICMConfig.icm_coef``
 keeps it, so the trainer can reproduce that.
 
-**How the trainer will use it** (a rollout of ``t_max`` steps of every environment;
-nothing here depends on the trainer). The policy is Rao et al.'s goal-dependent A3C
+**How the trainer uses it** (``A3CConfig(method="icm")``, :meth:`mgvn.a3c.Learner.curiosity`;
+a rollout of ``t_max`` steps of every environment; nothing here depends on the trainer). The policy is Rao et al.'s goal-dependent A3C
 network (Fig. 2, no InvDM, no MgCl) with its settings (``t_max = 5``, not the code's 20
 steps), so that ICM differs from the A3C baseline of Fig. 7 by the bonus alone.
 
@@ -49,7 +49,8 @@ steps), so that ICM differs from the A3C baseline of Fig. 7 by the bonus alone.
    each action led to, *before* an episode's reset), so ``(obs[states[t]], actions[t],
    obs[reached[t]])`` is a true transition at every step, the one that reached the goal
    included.
-2. ``r_int = intrinsic_reward(icm, obs[states], obs[reached], actions, cfg.eta)``:
+2. ``r_int = intrinsic_reward(icm, obs[states], obs[reached], actions, cfg.eta)`` (the trainer
+   gets it and step 4's losses from one pass, :func:`rollout_losses`):
    computed without gradient on the ``T * B`` transitions flattened, then viewed as
    ``(T, B)``, with the ICM as it was while acting (the weights change only in the
    update, so computing it once per rollout equals computing it per step).
@@ -61,9 +62,10 @@ steps), so that ICM differs from the A3C baseline of Fig. 7 by the bonus alone.
 5. The A3C loss trains only the policy network, ``loss_icm`` only the ICM (disjoint
    parameters: the bonus carries no gradient into the policy, the actions none into the
    ICM). Each gradient is clipped on its own (the ICM's at ``cfg.max_grad_norm``) and
-   stepped; the ICM with its own optimizer: Adam at ``cfg.lr`` in the code, or the
-   trainer's RMSProp with statistics of its own, which also divides each parameter's step
-   by its gradient scale.
+   stepped; the ICM with its own optimizer: Adam at ``cfg.lr`` in the code; here the
+   trainer's RMSProp at ``cfg.lr`` with statistics of its own
+   (:func:`mgvn.a3c.make_icm_optimizer`), which also divides each parameter's step by
+   its gradient scale.
 """
 
 from __future__ import annotations
