@@ -228,23 +228,25 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
-    """The options every grid shares: seeds, executor, learner sizes, checkpoints, the InvDM, evaluation."""
-    from .a3c import A3CConfig
-
+def _add_grid_common_args(g: argparse.ArgumentParser, threads_help: str) -> None:
+    """The options of every grid: seeds, where the runs go, checkpoints, threads."""
     g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
     g.add_argument("--first-seed", type=non_negative_int, default=0,
                    help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
     g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
     g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
     g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
+    g.add_argument("--checkpoint-every", type=positive_int, default=50_000,
+                   help="frames between checkpoints of every run")
+    g.add_argument("--threads", type=non_negative_int, default=0, help=threads_help)
+
+
+def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
+    """The options of the A3C grids (fig6, fig7): the common ones, learner sizes, the InvDM, evaluation."""
+    _add_grid_common_args(g, "torch threads per worker of every run (0: the cores given to the run / workers); "
+                             "speed only, not part of a run's identity")
     g.add_argument("--workers", type=positive_int, default=2)
     g.add_argument("--envs-per-worker", type=positive_int, default=8)
-    g.add_argument("--checkpoint-every", type=positive_int, default=A3CConfig().checkpoint_every,
-                   help="frames between checkpoints of every run")
-    g.add_argument("--threads", type=non_negative_int, default=0,
-                   help="torch threads per worker of every run (0: the cores given to the run / workers); "
-                        "speed only, not part of a run's identity")
     g.add_argument("--invdm-coef", type=non_negative_float, default=None,
                    help="weight of the InvDM (Eq. 5) for every run (default: A3CConfig's); "
                         "a grid with another weight needs its own --out, since runs are skipped by name")
@@ -294,20 +296,12 @@ def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
     g.add_argument("--out", default="results/fig8")
     g.add_argument("--frames", type=frames_per_room_count, default=None,
                    help='training frames per run: one number, or JSON per number of rooms, e.g. \'{"4": 200000}\' '
-                        "(default: mgvn.experiments.FIG8_FRAMES, placeholders until a pilot sizes them)")
+                        "(default: mgvn.experiments.FIG8_FRAMES, 750,000 for every room count, sized by results/pilot-fig8)")
     g.add_argument("--rooms", nargs="+", type=positive_int, default=None,
                    help=f"numbers of training rooms (default {' '.join(map(str, FIG8_ROOM_COUNTS))})")
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG8_METHODS))
-    g.add_argument("--seeds", type=positive_int, default=3, help="how many seeds of every cell")
-    g.add_argument("--first-seed", type=non_negative_int, default=0,
-                   help="the seeds are FIRST_SEED .. FIRST_SEED+SEEDS-1 (default 0)")
     g.add_argument("--envs", type=positive_int, default=16, help="environments of each run (at least its rooms)")
-    g.add_argument("--parallel", type=positive_int, default=1, help="runs at once")
-    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where the runs go")
-    g.add_argument("--ray-address", default=None, metavar="ADDR", help="the Ray cluster (with --executor ray)")
-    g.add_argument("--checkpoint-every", type=positive_int, default=50_000, help="frames between checkpoints")
-    g.add_argument("--threads", type=non_negative_int, default=0,
-                   help="torch threads of every run (0: all cores); speed only, not part of a run's identity")
+    _add_grid_common_args(g, "torch threads of every run (0: all cores); speed only, not part of a run's identity")
     _add_eval_args(g, "--eval-frames")
 
 
