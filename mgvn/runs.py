@@ -169,6 +169,30 @@ def resume_from(checkpoint, cfg, ignored=RESUME_MAY_CHANGE) -> dict | None:
 
 # ------------------------------------------------------------------ result files
 
+def scenes_and_envs(cfg, scene, num_envs: int):
+    """A learner's scene (or :class:`~mgvn.envs.SceneSet`), its goals (global ids) and its batched environments.
+
+    ``cfg``: a learner's config with ``scene``, ``scenes``, ``scene_seed``, ``num_goals``,
+    ``goal_seed``, ``seed`` and ``max_episode_steps`` (and optionally explicit ``goals``);
+    ``scene``: a prebuilt scene, or one per name of ``cfg.scenes`` (a sequence or a SceneSet).
+    """
+    from .envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
+    from .scenes.graph import load_scene
+
+    if cfg.scenes is None:
+        scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
+        goals = resolve_goals(scene, getattr(cfg, "goals", None), cfg.num_goals, cfg.goal_seed)
+        return scene, goals, BatchedNavigation(scene, goals, num_envs, seed=cfg.seed,
+                                               max_episode_steps=cfg.max_episode_steps)
+    scenes = scene if scene is not None else [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
+    scene_set = scenes if isinstance(scenes, SceneSet) else SceneSet(scenes)
+    if scene_set.num_scenes != len(cfg.scenes):
+        raise ValueError(f"cfg.scenes names {len(cfg.scenes)} scenes, {scene_set.num_scenes} were passed")
+    local = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scene_set.scenes]
+    env = MultiSceneNavigation(scene_set, local, num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
+    return scene_set, env.goals, env
+
+
 def env_state(env) -> dict:
     """A batched environment's state (:class:`~mgvn.envs.BatchedNavigation`, :class:`~mgvn.envs.MultiSceneNavigation`)
     for a checkpoint: where each environment is, its goal, its episode's steps and the start RNG."""

@@ -74,11 +74,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
+from ..envs import SceneSet
 from ..nets import NUM_ACTIONS, Encoder
 from ..runs import (Progress, TrainResult, env_state, load_env_state, resume_from, observation_tensor, record_episodes,
-                    save_checkpoint, threads_for)
-from ..scenes.graph import SceneGraph, load_scene
+                    save_checkpoint, scenes_and_envs, threads_for)
+from ..scenes.graph import SceneGraph
 from ..scenes.spec import CATEGORIES
 from .her import HER_GOALS, HER_STRATEGIES, her_relabel
 
@@ -330,19 +330,11 @@ def dqn_loss(q_network: GoalQNetwork, target_network: GoalQNetwork, inputs: torc
 def _prepare(cfg: DQNConfig, scene):
     """The scene (or :class:`SceneSet`), its goals (global ids), HER's goal candidates and the environments."""
     cfg.validate(check_scene=scene is None)
+    scene, goals, env = scenes_and_envs(cfg, scene, cfg.num_envs)
     if cfg.scenes is None:
-        scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
-        goals = resolve_goals(scene, cfg.goals, cfg.num_goals, cfg.goal_seed)
-        env = BatchedNavigation(scene, goals, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
         return scene, goals, np.asarray(scene.goal_candidates), env
-    scenes = scene if scene is not None else [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
-    scene_set = scenes if isinstance(scenes, SceneSet) else SceneSet(scenes)
-    if scene_set.num_scenes != len(cfg.scenes):
-        raise ValueError(f"cfg.scenes names {len(cfg.scenes)} scenes, {scene_set.num_scenes} were passed")
-    local = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scene_set.scenes]
-    env = MultiSceneNavigation(scene_set, local, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
-    candidates = np.concatenate([scene_set.global_ids(k, sc.goal_candidates) for k, sc in enumerate(scene_set.scenes)])
-    return scene_set, env.goals, candidates, env
+    candidates = np.concatenate([scene.global_ids(k, sc.goal_candidates) for k, sc in enumerate(scene.scenes)])
+    return scene, goals, candidates, env
 
 
 def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool = True,

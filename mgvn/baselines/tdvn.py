@@ -65,12 +65,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..envs import BatchedNavigation, MultiSceneNavigation, SceneSet, resolve_goals
+from ..envs import SceneSet
 from ..features import BACKBONES, scene_features
 from ..nets import NUM_ACTIONS, BranchedLinear, as_route
 from ..runs import (Progress, TrainResult, env_state, load_env_state, record_episodes, resume_from, save_checkpoint,
-                    threads_for)
-from ..scenes.graph import SceneGraph, load_scene
+                    scenes_and_envs, threads_for)
+from ..scenes.graph import SceneGraph
 from ..scenes.spec import CATEGORIES
 
 METHOD = "tdvn"
@@ -299,23 +299,14 @@ def tdvn_reward(reached_goal: torch.Tensor, blocked: torch.Tensor, cfg: TdVNConf
 def _prepare(cfg: TdVNConfig, scene):
     """The scene (or :class:`SceneSet`), its features table ``(N, D)``, the goals (global ids) and the environments."""
     cfg.validate(check_scene=scene is None)
+    scene, goals, env = scenes_and_envs(cfg, scene, cfg.num_envs)
     if cfg.scenes is None:
-        scene = scene if scene is not None else load_scene(cfg.scene, cfg.scene_seed)
-        goals = resolve_goals(scene, None, cfg.num_goals, cfg.goal_seed)
-        env = BatchedNavigation(scene, goals, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
-        env_scene = np.zeros(cfg.num_envs, dtype=np.int64)
-        feats = scene_features(scene, cfg.backbone)
+        env_scene, feats = np.zeros(cfg.num_envs, dtype=np.int64), scene_features(scene, cfg.backbone)
     else:
-        scenes = scene if scene is not None else [load_scene(name, cfg.scene_seed) for name in cfg.scenes]
-        scene = scenes if isinstance(scenes, SceneSet) else SceneSet(scenes)
-        if scene.num_scenes != len(cfg.scenes):
-            raise ValueError(f"cfg.scenes names {len(cfg.scenes)} scenes, {scene.num_scenes} were passed")
-        local = [resolve_goals(sc, None, cfg.num_goals, cfg.goal_seed) for sc in scene.scenes]
-        env = MultiSceneNavigation(scene, local, cfg.num_envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
-        goals, env_scene = env.goals, env.scene_of_env
+        env_scene = env.scene_of_env
         feats = np.concatenate([scene_features(sc, cfg.backbone) for sc in scene.scenes])  # global ids
-    return scene, torch.tensor(np.asarray(feats, dtype=np.float32)), np.asarray(goals), env, \
-        torch.from_numpy(np.asarray(env_scene, dtype=np.int64))
+    return (scene, torch.tensor(np.asarray(feats, dtype=np.float32)), np.asarray(goals), env,
+            torch.from_numpy(np.asarray(env_scene, dtype=np.int64)))
 
 
 def network(cfg: TdVNConfig) -> TdVNNet:
