@@ -28,15 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
-from mgvn.baselines.tdvn import SHAPED_REWARD, TdVNConfig, TdVNPolicy, train
+from mgvn.baselines.tdvn import SHAPED_REWARD, ZHU_OPTIMIZER, TdVNConfig, TdVNPolicy, train
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.runs import provenance
 from mgvn.scenes.graph import build_graph
 from mgvn.scenes.spec import small_room
 
-CODE_OPTIMIZER = {"rmsprop_eps": 0.1, "eps_inside_sqrt": True}
-A3C_OPTIMIZER = {"rmsprop_eps": 1e-5, "eps_inside_sqrt": False}
-VARIANTS = {"code": CODE_OPTIMIZER, "code-shaped": {**CODE_OPTIMIZER, **SHAPED_REWARD}, "a3c": A3C_OPTIMIZER}
+A3C_OPTIMIZER = {"rmsprop_eps": 1e-5, "eps_inside_sqrt": False}  # mgvn.a3c.A3CConfig's
+VARIANTS = {"code": ZHU_OPTIMIZER, "code-shaped": {**ZHU_OPTIMIZER, **SHAPED_REWARD}, "a3c": A3C_OPTIMIZER}
 EVAL_FRAMES = 20_000
 
 

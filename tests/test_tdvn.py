@@ -206,3 +206,24 @@ def test_heads_on_a_goal_embedded_once_equal_the_forward_pass():
     b = net.heads(state, net.embed_goal(goals)[slots], scene)
     for x, y in zip(a, b):
         torch.testing.assert_close(x, y)
+
+
+@pytest.mark.learning
+def test_tdvn_learns_the_tiny_task():
+    """On the 48-state tiny room with 2 goals, 60,000 frames take TdVN from the random level to
+    more than half the shortest path's score (the pilot's seed 0 reached 307 of ~395 greedily;
+    with Zhu et al.'s optimizer it stayed near the random level: results/pilot-tdvn-optimizer/)."""
+    from mgvn.baselines.tdvn import TdVNPolicy, train
+    from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
+    from mgvn.scenes.graph import build_graph
+    from mgvn.scenes.spec import small_room
+
+    room = build_graph(small_room(4, 3, 0))
+    cfg = TdVNConfig(scene="Small", num_goals=2, total_frames=60_000, checkpoint_every=10 ** 9,
+                     threads_per_worker=1, seed=0)
+    r = train(cfg, scene=room, progress=False)
+    random = evaluate_frames(room, RandomPolicy(), r.goals, 20_000)
+    oracle = evaluate_frames(room, ShortestPathPolicy(room), r.goals, 20_000)
+    learned = max(evaluate_frames(room, TdVNPolicy(r.net, room, greedy), r.goals, 20_000) for greedy in (True, False))
+    assert r.curve[:5].mean() < 2 * random, "the run should start at the random level"
+    assert learned > 0.5 * oracle, f"TdVN scored {learned:.1f}, needs more than half the oracle's {oracle:.1f}"

@@ -24,8 +24,8 @@ initialisation             uniform in +-1/sqrt(fan in), weights    ``network.py`
 A3C                        t_max 5, gamma 0.99, 20 threads         ``constants.py``
 loss                       summed over a rollout's steps; value    ``network.py``
                            weight 0.25, entropy 0.01               (``0.5 * l2_loss``)
-optimizer                  RMSProp alpha 0.99, eps 0.1 inside the  ``constants.py``
-                           root, lr 7e-4; clip norm 40             (TensorFlow's RMSProp)
+optimizer                  RMSProp alpha 0.99, eps 1e-5 outside    ``constants.py``: eps 0.1
+                           the root, lr 7e-4; clip norm 40         inside the root (deviation)
 reward                     binary: 1 at the goal, else 0           Rao et al. Sec. III-A
                                                                    (interpretation); the code:
                                                                    ``SHAPED_REWARD``
@@ -43,10 +43,8 @@ concatenated with global state ids for several scenes). Per rollout of ``t_max``
    (:func:`mgvn.a3c.n_step_returns`) and the losses (:func:`mgvn.a3c.a3c_losses`):
    ``loss = policy_loss + value_coef * value_loss - ent_coef * entropy``, summed over a
    rollout's steps as in the code and divided by the ``B`` environments only, each standing
-   for one of the code's threads (with RMSProp's epsilon 0.1 the step depends on the loss's
-   scale);
-3. one clip of the whole gradient and the RMSProp step (:class:`mgvn.a3c.SharedRMSprop`
-   with ``eps_inside_sqrt=True``).
+   for one of the code's threads;
+3. one clip of the whole gradient and the RMSProp step (:class:`mgvn.a3c.SharedRMSprop`).
 
 Synchronous, like the generalisation learner: one process steps every environment, so a run
 is deterministic for a seed, also across a resume.
@@ -77,6 +75,9 @@ METHOD = "tdvn"
 
 SHAPED_REWARD = {"goal_reward": 10.0, "step_reward": -0.01, "collision_reward": -0.1}
 """Zhu et al.'s own reward (``scene_loader.py``): ``dataclasses.replace(cfg, **SHAPED_REWARD)``."""
+
+ZHU_OPTIMIZER = {"rmsprop_eps": 0.1, "eps_inside_sqrt": True}
+"""Zhu et al.'s RMSProp (``constants.py``, TensorFlow's form): ``dataclasses.replace(cfg, **ZHU_OPTIMIZER)``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,10 +111,16 @@ class TdVNConfig:
     """RMSProp learning rate: the code samples log-uniformly in [1e-4, 1e-2] at 0.4226, 7.0e-4."""
     rmsprop_alpha: float = 0.99
     """RMSProp decay (``RMSP_ALPHA``)."""
-    rmsprop_eps: float = 0.1
-    """RMSProp epsilon (``RMSP_EPSILON``), added inside the square root as TensorFlow does."""
-    eps_inside_sqrt: bool = True
-    """TensorFlow's RMSProp, as the code ran (:class:`mgvn.a3c.SharedRMSprop`)."""
+    # DEVIATION: Zhu et al.'s code adds epsilon 0.1 inside RMSProp's root (TensorFlow's form). With
+    # it the step is about lr * g / 0.32, and on the tiny room TdVN stayed near the random level in
+    # 60,000 frames, on the binary reward and on their shaped one alike; with this library's A3C
+    # setting (1e-5, PyTorch's form) it learnt most of the task in the same frames
+    # (results/pilot-tdvn-optimizer/, scripts/pilot_tdvn_optimizer.py).
+    # (book: How we read the paper, read-tdvn-optimizer)
+    rmsprop_eps: float = 1e-5
+    """RMSProp epsilon; Zhu et al.'s ``RMSP_EPSILON`` is 0.1, inside the root (``eps_inside_sqrt=True``)."""
+    eps_inside_sqrt: bool = False
+    """Epsilon inside the square root (TensorFlow's RMSProp) or outside (PyTorch's; :class:`mgvn.a3c.SharedRMSprop`)."""
     ent_coef: float = 0.01
     """Entropy bonus (``ENTROPY_BETA``)."""
     value_coef: float = 0.25
