@@ -6,7 +6,7 @@ chapter, headless"), with ``MGVN_BUDGET`` set and the progress bars off. Timed f
 the kernel's start to its last cell. The rooms are built (or read from the scene
 cache) before the first chapter, so no chapter is charged for a first render.
 
-    python benchmarks/bench_chapters.py --budget smoke [--chapters 01_task_and_world ...]
+    python benchmarks/bench_chapters.py --budget smoke [--chapters 01_task_and_world ...] [--save DIR]
 
 Writes ``benchmarks/results/chapters-<budget>.json`` with the seconds per chapter,
 the total and the provenance. Run it on an otherwise idle machine.
@@ -24,6 +24,7 @@ from pathlib import Path
 
 import jupytext
 import nbclient
+import nbformat
 
 ROOT = Path(__file__).resolve().parent.parent
 BOOK = ROOT / "book"
@@ -37,10 +38,10 @@ def chapters() -> list[str]:
     return [Path(c["file"]).name for part in toc["parts"] for c in part["chapters"]]
 
 
-def run_chapter(name: str, budget: str, timeout: int) -> dict:
+def run_chapter(name: str, budget: str, timeout: int, save_dir: Path | None = None) -> dict:
     nb = jupytext.read(BOOK / "chapters" / f"{name}.md")
     os.environ.update(MGVN_BUDGET=budget, MGVN_PROGRESS="0")  # the kernel inherits this process's environment
-    client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+    client = nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3", record_timing=True,
                                      resources={"metadata": {"path": str(BOOK / "chapters")}})
     t0 = time.perf_counter()
     error = None
@@ -49,12 +50,31 @@ def run_chapter(name: str, budget: str, timeout: int) -> dict:
     except Exception as e:  # noqa: BLE001 - a failing chapter is reported, the others still run
         error = f"{type(e).__name__}: {str(e)[-500:]}"
     seconds = time.perf_counter() - t0
+    if save_dir is not None:  # the executed notebook, outputs included (also when a cell failed)
+        save_dir.mkdir(parents=True, exist_ok=True)
+        nbformat.write(nb, save_dir / f"{name}.ipynb")
     printed = [o.get("text", "") for c in nb.cells for o in c.get("outputs", []) if o.get("output_type") == "stream"]
     budget_line = next((line for text in printed for line in text.splitlines() if "MGVN_BUDGET=" in line), None)
     has_code = any(c.cell_type == "code" for c in nb.cells)  # a chapter of prose only reads no budget
     if error is None and has_code and (budget_line is None or f"MGVN_BUDGET={budget}:" not in budget_line):
         error = f"the chapter did not report running at MGVN_BUDGET={budget} (it printed {budget_line!r})"
-    return {"chapter": name, "seconds": seconds, "cells": len(nb.cells), "budget_printed": budget_line, "error": error}
+    return {"chapter": name, "seconds": seconds, "cells": len(nb.cells), "budget_printed": budget_line,
+            "slowest_cells": _slowest_cells(nb), "error": error}
+
+
+def _slowest_cells(nb, n: int = 3) -> list[dict]:
+    """The ``n`` code cells that ran longest (nbclient's timing metadata): seconds and first line."""
+    from datetime import datetime
+
+    timed = []
+    for i, c in enumerate(nb.cells):
+        t = c.get("metadata", {}).get("execution", {})
+        start, end = t.get("iopub.execute_input"), t.get("shell.execute_reply")
+        if c.cell_type == "code" and start and end:
+            secs = (datetime.fromisoformat(end.replace("Z", "+00:00"))
+                    - datetime.fromisoformat(start.replace("Z", "+00:00"))).total_seconds()
+            timed.append({"cell": i, "seconds": secs, "first_line": c.source.splitlines()[0] if c.source else ""})
+    return sorted(timed, key=lambda x: -x["seconds"])[:n]
 
 
 def main(argv=None) -> int:
@@ -63,6 +83,7 @@ def main(argv=None) -> int:
     ap.add_argument("--chapters", nargs="+", help="names as in book/_toc.yml (default: all)")
     ap.add_argument("--timeout", type=int, default=1800, help="seconds per cell")
     ap.add_argument("--out", help="default: benchmarks/results/chapters-<budget>.json")
+    ap.add_argument("--save", metavar="DIR", help="also write each executed notebook to DIR (outside book/)")
     a = ap.parse_args(argv)
     names = a.chapters or chapters()
     unknown = sorted(set(names) - set(chapters()))
@@ -78,7 +99,7 @@ def main(argv=None) -> int:
     warm = time.perf_counter() - t0
     rows = []
     for name in names:
-        row = run_chapter(name, a.budget, a.timeout)
+        row = run_chapter(name, a.budget, a.timeout, Path(a.save) if a.save else None)
         rows.append(row)
         print(f"{name}: {row['seconds']:.0f} s" + (f"  FAILED {row['error']}" if row["error"] else ""), flush=True)
     result = {"budget": a.budget, "chapters": rows, "total_s": sum(r["seconds"] for r in rows),
