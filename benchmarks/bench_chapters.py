@@ -97,18 +97,19 @@ def main(argv=None) -> int:
     for category in CATEGORIES:  # the scene cache, filled before the clock of any chapter starts
         load_scene(category, 0)
     warm = time.perf_counter() - t0
+    out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / f"chapters-{a.budget}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
     rows = []
     for name in names:
         row = run_chapter(name, a.budget, a.timeout, Path(a.save) if a.save else None)
         rows.append(row)
         print(f"{name}: {row['seconds']:.0f} s" + (f"  FAILED {row['error']}" if row["error"] else ""), flush=True)
-    result = {"budget": a.budget, "chapters": rows, "total_s": sum(r["seconds"] for r in rows),
-              "scene_cache_warm_up_s": warm, "loadavg_after": list(os.getloadavg()), "provenance": provenance()}
-    out = Path(a.out) if a.out else ROOT / "benchmarks" / "results" / f"chapters-{a.budget}.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".tmp", delete=False) as f:
-        json.dump(result, f, indent=1)
-    Path(f.name).replace(out)
+        result = {"budget": a.budget, "chapters": rows, "total_s": sum(r["seconds"] for r in rows),
+                  "complete": len(rows) == len(names), "scene_cache_warm_up_s": warm,
+                  "loadavg_after": list(os.getloadavg()), "provenance": provenance()}
+        with tempfile.NamedTemporaryFile("w", dir=out.parent, suffix=".tmp", delete=False) as f:
+            json.dump(result, f, indent=1)  # after every chapter: an interrupted run keeps what it measured
+        Path(f.name).replace(out)
     print(f"total {result['total_s'] / 60:.1f} min -> {out}")
     return 1 if any(r["error"] for r in rows) else 0
 
