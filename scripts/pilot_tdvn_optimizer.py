@@ -28,13 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from mgvn.a3c import A3CConfig
 from mgvn.baselines.tdvn import SHAPED_REWARD, ZHU_OPTIMIZER, TdVNConfig, TdVNPolicy, train
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.runs import provenance
 from mgvn.scenes.graph import build_graph
 from mgvn.scenes.spec import small_room
 
-A3C_OPTIMIZER = {"rmsprop_eps": 1e-5, "eps_inside_sqrt": False}  # mgvn.a3c.A3CConfig's
+A3C_OPTIMIZER = {"rmsprop_eps": A3CConfig.rmsprop_eps, "eps_inside_sqrt": A3CConfig.eps_inside_sqrt}
 VARIANTS = {"code": ZHU_OPTIMIZER, "code-shaped": {**ZHU_OPTIMIZER, **SHAPED_REWARD}, "a3c": A3C_OPTIMIZER}
 EVAL_FRAMES = 20_000
 
