@@ -30,21 +30,23 @@ class Budget:
     eval_episodes_per_goal: int  # fixed-start episodes per goal for success rate and SPL
     train_frames: int  # frames of one live training run in a chapter
     seeds: int  # seeds per live comparison
-    minutes_per_chapter: float  # the longest chapter at this budget on 2 cores (benchmarks/bench_chapters.py)
+    minutes_per_chapter: float | None
+    """The longest chapter at this budget on 2 cores (``benchmarks/bench_chapters.py``); None: not timed."""
 
     def describe(self) -> str:
+        took = (f"up to about {self.minutes_per_chapter:g} min per chapter on 2 cores"
+                if self.minutes_per_chapter is not None else "per chapter not timed on 2 cores")
         return (f"MGVN_BUDGET={self.name}: {self.train_frames:,} training frames per live run, "
-                f"{self.seeds} seed(s), {self.eval_frames:,} evaluation frames, "
-                f"up to about {self.minutes_per_chapter:g} min per chapter on 2 cores")
+                f"{self.seeds} seed(s), {self.eval_frames:,} evaluation frames, {took}")
 
 
 _TABLE = {
     "smoke": Budget("smoke", eval_frames=4_000, eval_episodes_per_goal=5, train_frames=3_000, seeds=1,
-                    minutes_per_chapter=1),
+                    minutes_per_chapter=1),  # chapter 6: 63 s, measured 17 Dec 2026 (benchmarks/results/chapters-smoke.json)
     "book": Budget("book", eval_frames=40_000, eval_episodes_per_goal=30, train_frames=120_000, seeds=2,
-                   minutes_per_chapter=28),  # chapter 6, measured 17 Dec 2026; chapter 7 ran past 22 min (README)
+                   minutes_per_chapter=28),  # chapter 6, measured 17 Dec 2026 (README, benchmarks/results/)
     "full": Budget("full", eval_frames=200_000, eval_episodes_per_goal=100, train_frames=600_000, seeds=3,
-                   minutes_per_chapter=30),
+                   minutes_per_chapter=None),  # 5 times book's training frames per live run; not timed
 }
 
 

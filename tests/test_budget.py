@@ -47,9 +47,11 @@ def test_bad_value_names_the_choices(monkeypatch, value):
 
 def test_budgets_grow():
     s, b, f = (budget.get(n) for n in budget.BUDGETS)
-    for field in ("eval_frames", "eval_episodes_per_goal", "train_frames", "minutes_per_chapter"):
+    for field in ("eval_frames", "eval_episodes_per_goal", "train_frames"):
         assert getattr(s, field) < getattr(b, field) < getattr(f, field), field
-    assert s.minutes_per_chapter <= 1  # smoke: every chapter under a minute
+    assert s.minutes_per_chapter <= 1 < b.minutes_per_chapter  # smoke: every chapter in about a minute
+    assert f.minutes_per_chapter is None and "not timed" in f.describe()  # full was never timed: no number
+    assert "up to about 28 min per chapter" in b.describe()
     with pytest.raises(AttributeError):
         s.seeds = 5  # frozen
 
