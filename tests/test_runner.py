@@ -90,12 +90,23 @@ def test_identity_is_the_whole_configuration_but_bookkeeping_and_includes_the_ev
 
 
 def test_the_stored_fig6_results_are_recognised_and_left_untouched():
-    before = sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir())
-    # the stored grid's InvDM runs summed the two losses (invdm_update="joint") with the loss weighted 10
-    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8, invdm_update="joint",
-                                   invdm_coef=10.0), RESULTS_DIR / "fig6")
-    assert len(status) == 96 and set(status.values()) == {"done"}
-    assert sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / "fig6").iterdir()) == before
+    before = {d: sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / d).iterdir())
+              for d in ("fig6", "fig6-summed-loss")}
+    # the grid's A3C and MgCl runs and its InvDM runs (the separate update) are today's defaults' runs
+    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8), RESULTS_DIR / "fig6")
+    assert len(status) == 96 and set(status.values()) <= {"done", "new"}
+    done = {name for name, state in status.items() if state == "done"}
+    assert {p.stem for p in (RESULTS_DIR / "fig6").glob("*.json")} == done
+    assert {n for n in done if "invdm" not in n} == {n for n in status if "invdm" not in n}  # A3C and MgCl complete
+    # the first grid's InvDM runs summed the two losses (invdm_update="joint") with the loss weighted 10
+    first = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), methods=("invdm", "invdm+mgcl"), num_workers=2,
+                                  envs_per_worker=8, invdm_update="joint", invdm_coef=10.0),
+                        RESULTS_DIR / "fig6-summed-loss")
+    assert len(first) == 48 and set(first.values()) == {"done"}
+    with pytest.raises(RunConflictError, match="invdm_update"):  # the two kinds never pass for each other
+        grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), invdm_update="joint", invdm_coef=10.0), RESULTS_DIR / "fig6")
+    assert {d: sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / d).iterdir())
+            for d in ("fig6", "fig6-summed-loss")} == before
     # a result from before `init` was a field: its commit had orthogonal weights and per-part clipping hard-wired ...
     old = json.loads((RESULTS_DIR / "fig6" / "Bathroom-s0_2goals_a3c_seed0.json").read_text())
     assert "init" not in old["config"] and "eval_frames" not in old
@@ -112,14 +123,14 @@ def test_the_stored_fig6_results_are_recognised_and_left_untouched():
 def test_stored_a3c_results_keep_their_identity_hashes():
     """The learner registry changed how an identity is computed, not what it is (hashes taken before it)."""
     pinned = {"fig6/Bathroom-s0_2goals_a3c_seed0.json": "f8bc7c2882b2b702",
-              "fig6/Kitchen-s0_4goals_invdm+mgcl_seed2.json": "71ac14293b786e5c",
+              "fig6-summed-loss/Kitchen-s0_4goals_invdm+mgcl_seed2.json": "71ac14293b786e5c",
               "fig6-pytorch-init/Bathroom-s0_2goals_invdm_seed0.json": "da787f5dbc612f4a",
-              "fig6-separate/Bathroom-s0_2goals_invdm+mgcl_seed0.json": "405bcd69a74b1ad7"}
+              "fig6/Bathroom-s0_2goals_invdm+mgcl_seed0.json": "405bcd69a74b1ad7"}
     for path, h in pinned.items():
         payload = json.loads((RESULTS_DIR / path).read_text())
         assert runner.learner_of(payload).name == "a3c"
         assert identity_hash(stored_identity(payload)) == h, path
-    recorded = [json.loads(p.read_text()) for d in ("fig6-separate", "pilot-invdm-weight")
+    recorded = [json.loads(p.read_text()) for d in ("fig6", "pilot-invdm-weight")
                 for p in sorted((RESULTS_DIR / d).rglob("*.json"))]
     recorded = [r for r in recorded if isinstance(r, dict) and r.get("config_hash")]
     assert len(recorded) >= 20
