@@ -217,6 +217,12 @@ def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple
     return wins, n, notes
 
 
+def counted_verdict(claim: dict) -> str:
+    """A claim row's verdict with the cells it rests on: ``"holds (8/8)"``; ``partly`` already has them."""
+    v = claim["verdict"]
+    return v if "(" in v or not claim.get("cells") else f"{v} ({claim['wins']}/{claim['cells']})"
+
+
 def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     """Claims C1-C5 (paper Sec. V-A, V-B) against the stored runs.
 

@@ -213,3 +213,12 @@ def test_a_pilot_picks_the_best_whole_run_mean_and_names_the_ties():
     # 1.0 is best (90); 10.0 (85.5) is within the margin, 5% of the oracle 200; 0.1 (25) is not
     assert [r["best"] for r in rows] == [False, True, False]
     assert [r["tie"] for r in rows] == [False, False, True]
+
+
+def test_a_verdict_shows_the_cells_it_rests_on_once():
+    from mgvn.experiments import counted_verdict
+
+    assert counted_verdict({"verdict": "holds", "wins": 8, "cells": 8}) == "holds (8/8)"
+    assert counted_verdict({"verdict": "fails", "wins": 0, "cells": 7}) == "fails (0/7)"
+    assert counted_verdict({"verdict": "partly (1/2)", "wins": 1, "cells": 2}) == "partly (1/2)"
+    assert counted_verdict({"verdict": "not measured", "wins": 0, "cells": 0}) == "not measured"
