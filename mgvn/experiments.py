@@ -428,6 +428,82 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     return out
 
 
+# The pilot that sizes FIG7_FRAMES (results/pilot-fig7/README.md): both models, all four scenes, 4 goals
+# per scene, a seed the grid does not use, trained to the placeholder's 2.4M frames.
+FIG7_PILOT_SEED = 10
+FIG7_BUDGET_HOURS = 8.0  # the InvDM+MgCl grid's compute aim on this machine (the baselines have their own)
+
+
+def plateau_frame(result: dict, fraction: float = 0.9, window: int = 25) -> int | None:
+    """The first training frame at which a stored run's curve reaches ``fraction`` of its own best.
+
+    The curve is :func:`complete_curve` smoothed over ``window`` 2000-frame windows
+    (:func:`smooth_curve`, 50,000 frames by default); its best is the highest smoothed value, and
+    a smoothed value is dated by the last of its windows. ``None`` for a curve that never
+    rises above zero.
+    """
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}")
+    raw = complete_curve(result)
+    c = smooth_curve(raw, window)
+    if c.max() <= 0:
+        return None
+    frames = np.asarray(result["curve_frames"])[:len(raw)][len(raw) - len(c):]
+    return int(frames[np.flatnonzero(c >= fraction * c.max())[0]])
+
+
+def size_fig7_frames(pilot: Sequence[dict], budget_hours: float = FIG7_BUDGET_HOURS, seeds: int = 3,
+                     step: int = 100_000, fraction: float = 0.9, window: int = 25) -> dict:
+    """The rule that turns the Fig. 7 pilot into training frames per number of scenes.
+
+    ``pilot``: one InvDM+MgCl run of each model in :data:`FIG7_MODELS`, all four scenes,
+    :data:`FIG7_SCALING_GOALS` goals per scene. The rule, in order:
+
+    1. the better model is the one with the higher whole-run score (:func:`run_scores` ``mean``);
+    2. ``plateau``: its :func:`plateau_frame` (``fraction`` of its best, smoothed over ``window``),
+       rounded up to a multiple of ``step``; that is the frames of a four-scene run;
+    3. ``k`` scenes train the same share of it as the first ``k`` scenes' Fig. 6 budgets
+       (:data:`FIG6_FRAMES`) are of all four, rounded up to ``step``;
+    4. the cost is :func:`fig7_grid`'s runs for ``seeds`` seeds at the frames per second each model
+       measured in the pilot (training wall time); if it exceeds ``budget_hours``, the four-scene
+       frames are cut to the largest multiple of ``step`` that fits (``cut`` is then True), the
+       others following by step 3.
+
+    Returns ``better``, ``plateau`` (the frame of step 2, before rounding), ``fps`` (model ->
+    frames per second), ``frames`` (number of scenes -> frames), ``hours`` (the grid's estimated
+    compute) and ``cut``.
+    """
+    by_model = {}
+    for r in pilot:
+        c = r["config"]
+        if tuple(c["scenes"]) != tuple(FIG7_SCENES) or c["num_goals"] != FIG7_SCALING_GOALS:
+            raise ValueError(f"{r['name']}: the pilot is all four scenes with {FIG7_SCALING_GOALS} goals each")
+        by_model["multibranch" if c.get("multibranch") else "single-branch"] = r
+    if set(by_model) != set(FIG7_MODELS):
+        raise ValueError(f"the pilot needs one run of each model ({', '.join(FIG7_MODELS)}), got {sorted(by_model)}")
+    better = max(by_model, key=lambda m: run_scores(by_model[m])["mean"])
+    plateau = plateau_frame(by_model[better], fraction, window)
+    if plateau is None:
+        raise ValueError(f"the better model ({better}) never learned in the pilot: no plateau to size by")
+    fps = {m: r["frames"] / r["train_wall_time_s"] for m, r in by_model.items()}
+    total = sum(FIG6_FRAMES[s] for s in FIG7_SCENES)
+    share = {k: sum(FIG6_FRAMES[s] for s in FIG7_SCENES[:k]) / total for k in FIG7_SCALING}
+
+    def frames_for(four: int) -> dict[int, int]:
+        return {k: max(step, -(-int(round(four * share[k])) // step) * step) for k in FIG7_SCALING}
+
+    def hours(frames: dict[int, int]) -> float:
+        cfgs = fig7_grid(frames, seeds=range(seeds))
+        return sum(c.total_frames / fps["multibranch" if c.multibranch else "single-branch"] for c in cfgs) / 3600
+
+    four = -(-plateau // step) * step
+    cut = hours(frames_for(four)) > budget_hours
+    while cut and four > step and hours(frames_for(four)) > budget_hours:
+        four -= step
+    frames = frames_for(four)
+    return {"better": better, "plateau": plateau, "fps": fps, "frames": frames, "hours": hours(frames), "cut": cut}
+
+
 def _fig7_cell(result: dict) -> tuple[tuple[str, ...], int, str]:
     c = result["config"]
     return tuple(c["scenes"]), int(c["num_goals"]), "multibranch" if c.get("multibranch") else "single-branch"

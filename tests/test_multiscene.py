@@ -14,7 +14,7 @@ from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_chec
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, MARGIN, fig7_claims, fig7_curves, fig7_grid,
-                              run_name)
+                              plateau_frame, run_name, size_fig7_frames)
 from mgvn.invdm import invdm_batch
 from mgvn.nets import BranchedLinear, MultigoalNet
 from mgvn.runner import identity_hash, run_identity, stored_identity
@@ -330,6 +330,42 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
     per_scene = fig7_curves(results, ALL, 2, smooth=1, scene="Bedroom")
     assert per_scene["multibranch"][1][0, 0] == 15.0
     assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
+
+
+def test_the_plateau_is_the_first_smoothed_window_at_a_fraction_of_the_runs_own_best():
+    r = _result(ALL, 4, True, [0] * 10 + [10] * 10 + [20] * 30)
+    assert plateau_frame(r, 0.9, window=1) == 42_000  # window 21 is the first at 18 or more
+    # over 5 windows, 18 needs four 20s and one 10: the windows 20-24, dated by the last
+    assert plateau_frame(r, 0.9, window=5) == 48_000
+    assert plateau_frame(_result(ALL, 4, True, [0] * 40)) is None
+    with pytest.raises(ValueError, match="fraction"):
+        plateau_frame(r, 0.0)
+
+
+def _pilot_run(multibranch, curve, seconds):
+    r = _result(ALL, 4, multibranch, curve)
+    r.update(name="pilot-" + ("multibranch" if multibranch else "single-branch"), train_wall_time_s=seconds)
+    return r
+
+
+def test_the_fig7_frames_follow_the_stated_rule_from_a_pilot():
+    # multibranch: nothing for 600k frames, then 50 per window; single-branch: 10 throughout. 2.4M frames each,
+    # in 2400 s (1000 frames/s) and 1200 s (2000 frames/s).
+    pilot = [_pilot_run(True, [0] * 300 + [50] * 900, 2400.0), _pilot_run(False, [10] * 1200, 1200.0)]
+    s = size_fig7_frames(pilot, budget_hours=8.0)
+    # 45 over 25 windows needs 23 of them at 50: windows 301-323, dated 646,000; rounded up, 700,000
+    assert (s["better"], s["plateau"], s["cut"]) == ("multibranch", 646_000, False)
+    # 1, 2, 3 scenes: 1/8, 3/8, 6/8 of 700k (the Fig. 6 budgets 0.3, 0.9, 1.8 of 2.4M), rounded up to 100k
+    assert s["frames"] == {1: 100_000, 2: 300_000, 3: 600_000, 4: 700_000}
+    # per seed: 4 scenes 2 x (350 + 700) s, 1 scene 50, 2 scenes 150 + 300, 3 scenes 300 + 600: 3500 s
+    assert s["hours"] == pytest.approx(3 * 3500 / 3600)
+    cut = size_fig7_frames(pilot, budget_hours=2.0)  # 600k costs 3050 s a seed, 500k 2450, 400k 2000
+    assert cut["cut"] and cut["frames"] == {1: 100_000, 2: 200_000, 3: 300_000, 4: 400_000}
+    assert cut["hours"] == pytest.approx(3 * 2000 / 3600)
+    with pytest.raises(ValueError, match="one run of each model"):
+        size_fig7_frames(pilot[:1])
+    with pytest.raises(ValueError, match="never learned"):
+        size_fig7_frames([_pilot_run(True, [0] * 100, 100.0), _pilot_run(False, [0] * 100, 100.0)])
 
 
 def test_a_multi_scene_checkpoint_is_evaluated_in_each_scene_and_overall(tmp_path, capsys):
