@@ -620,6 +620,102 @@ def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
     return rows
 
 
+# C7: the proposed model against the baselines, all four scenes, each goal count of FIG7_GOALS.
+# The paper's order (Sec. V-C): InvDM+MgCl (multi- and single-branch) > TdVN > ICM > DQN+HER, DQN, A3C.
+FIG7_BASELINES = ("tdvn", "icm", "dqn+her", "dqn", "a3c")
+FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
+
+
+def fig7_label(result: dict) -> str:
+    """A Fig. 7 run's line in the comparison: its method, and the model for InvDM+MgCl."""
+    c = result["config"]
+    method = c.get("method", FIG7_METHOD)
+    return f"{method} {'multibranch' if c.get('multibranch') else 'single-branch'}" if method == FIG7_METHOD else method
+
+
+def fig7_method_scores(results: Sequence[dict], num_goals: int, tail: float = 0.1) -> dict:
+    """The methods' scores in all four scenes with ``num_goals`` goals each, over the frames all runs have.
+
+    Returns ``{"frames": F, "methods": {label: {"mean": (mean, std, n), "final": (...), "oracle": ...}}}``
+    (labels by :func:`fig7_label`; std over seeds with ``ddof=1``). Every run is scored over its
+    first ``F`` frames, the length of the panel's shortest run (a baseline cut shorter in frames
+    shortens the range for all): ``mean`` over them, ``final`` over their last ``tail``.
+    """
+    rs = [r for r in results if r.get("config", {}).get("scenes")
+          and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES) and r["config"]["num_goals"] == num_goals]
+    if not rs:
+        return {"frames": 0, "methods": {}}
+    n = min(len(complete_curve(r)) for r in rs)
+    t = max(1, int(round(n * tail)))
+    groups: dict = {}
+    for r in rs:
+        c = complete_curve(r)[:n]
+        groups.setdefault(fig7_label(r), []).append(
+            {"mean": float(c.mean()), "final": float(c[-t:].mean()),
+             "oracle": float(r["final_eval"]["oracle"]["episodes_per_2000_frames"])})
+    return {"frames": 2000 * n, "methods": _summarise_cells(groups)}
+
+
+def fig7_method_curves(results: Sequence[dict], num_goals: int, smooth: int = 5) -> dict:
+    """``label -> (frames (T,), curves (S, T))``: Fig. 7's panel with all methods, all four scenes, ``num_goals`` each.
+
+    Labels by :func:`fig7_label`; each method's curves are cut to its shortest run and
+    smoothed over ``smooth`` 2000-frame windows.
+    """
+    groups: dict = {}
+    for r in results:
+        if (r.get("config", {}).get("scenes") and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES)
+                and r["config"]["num_goals"] == num_goals):
+            groups.setdefault(fig7_label(r), []).append(r)
+    out = {}
+    for label, rs in groups.items():
+        n = min(len(complete_curve(r)) for r in rs)
+        c = np.array([smooth_curve(complete_curve(r)[:n], smooth) for r in rs])
+        out[label] = (np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:], c)
+    return out
+
+
+def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
+    """Claim C7 (paper Sec. V-C) against the stored runs, pair by pair with Fig. 6's tie rule (:data:`MARGIN`).
+
+    - ``C7a``: both InvDM+MgCl models beat every baseline, in each goal count of :data:`FIG7_GOALS`
+      (pairs: goal counts x 2 models x 5 baselines);
+    - ``C7b``: the baselines fall in the paper's order, TdVN > ICM > each of DQN+HER, DQN and A3C
+      (pairs: goal counts x 4).
+
+    Scores are :func:`fig7_method_scores` ``metric`` (the whole run by default: speed and reward).
+    A pair counts once both of its methods have runs; a win is a gap over :data:`MARGIN` of the oracle.
+    """
+    def verdict(w, n):
+        if n == 0:
+            return "not measured"
+        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
+
+    pairs = {"C7a": [(p, b) for p in FIG7_PROPOSED for b in FIG7_BASELINES],
+             "C7b": [("tdvn", "icm")] + [("icm", b) for b in ("dqn+her", "dqn", "a3c")]}
+    texts = {"C7a": "InvDM+MgCl, multi- and single-branch, beats every baseline (A3C, DQN, DQN+HER, ICM, TdVN)",
+             "C7b": "the baselines rank TdVN > ICM > DQN+HER, DQN, A3C"}
+    rows = []
+    for cid, pp in pairs.items():
+        w, n, notes = 0, 0, []
+        for k in FIG7_GOALS:
+            cells = fig7_method_scores(results, k)["methods"]
+            for a, b in pp:
+                if a not in cells or b not in cells:
+                    continue
+                n += 1
+                gap = cells[a][metric][0] - cells[b][metric][0]
+                margin = MARGIN * (cells[a]["oracle"] + cells[b]["oracle"]) / 2
+                w += gap > margin
+                notes.append(f"{k}g: {a} {cells[a][metric][0]:.0f} vs {b} {cells[b][metric][0]:.0f}{_tag(gap, margin)}")
+        rows.append({"claim": cid, "text": texts[cid],
+                     "measured": (f"{w}/{n} pairs" + (f" ({n} of {len(pp) * len(FIG7_GOALS)} measured)"
+                                                      if n < len(pp) * len(FIG7_GOALS) else "")
+                                  + "; " + "; ".join(notes)) if n else "needs the baselines' runs",
+                     "verdict": verdict(w, n), "wins": w, "cells": n})
+    return rows
+
+
 # ------------------------------------------------------------------ Fig. 8: generalisation to unseen rooms
 
 def _gen():

@@ -13,8 +13,8 @@ import torch
 from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_checkpoint, observation_tensor, train
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
-from mgvn.experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, MARGIN, fig7_claims, fig7_curves, fig7_grid,
-                              plateau_frame, run_name, size_fig7_frames)
+from mgvn.experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, MARGIN, fig7_baseline_claims, fig7_claims,
+                              fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, plateau_frame, run_name, size_fig7_frames)
 from mgvn.invdm import invdm_batch
 from mgvn.nets import BranchedLinear, MultigoalNet
 from mgvn.runner import identity_hash, run_identity, stored_identity
@@ -298,10 +298,10 @@ def test_the_fig7_grid_lists_each_configuration_once_under_a_readable_unique_nam
         fig7_grid({4: 1000}, scaling=(2,))
 
 
-def _result(scenes, goals, multibranch, curve, oracle=100.0, seed=0):
+def _result(scenes, goals, multibranch, curve, oracle=100.0, seed=0, method="invdm+mgcl"):
     n = len(curve)
     return {"config": {"scenes": list(scenes), "num_goals": goals, "multibranch": multibranch, "seed": seed,
-                       "scene": "Bathroom", "method": "invdm+mgcl"},
+                       "scene": "Bathroom", "method": method},
             "curve": [float(x) for x in curve], "curve_frames": [2000 * (i + 1) for i in range(n)], "frames": 2000 * n,
             "scene_curves": {s: [float(x) / len(scenes) for x in curve] for s in scenes},
             "final_eval": {"oracle": {"episodes_per_2000_frames": oracle}, "random": {"episodes_per_2000_frames": 1.0}}}
@@ -330,6 +330,31 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
     per_scene = fig7_curves(results, ALL, 2, smooth=1, scene="Bedroom")
     assert per_scene["multibranch"][1][0, 0] == 15.0
     assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
+
+
+def test_c7_is_judged_pair_by_pair_over_the_frames_every_run_has():
+    def run(goals, method, curve, multibranch=False, seed=0):
+        return _result(ALL, goals, multibranch, curve, seed=seed, method=method)
+
+    results = [  # 2 goals: the paper's order, with DQN cut to 6 windows; multibranch learns nothing after them
+        run(2, "invdm+mgcl", [60] * 6 + [0] * 4, True), run(2, "invdm+mgcl", [55] * 10), run(2, "tdvn", [40] * 10),
+        run(2, "icm", [30] * 10), run(2, "dqn+her", [10] * 10), run(2, "dqn", [10] * 6),
+        run(2, "a3c", [4] * 10), run(2, "a3c", [6] * 10, seed=1),
+        # 4 goals: single-branch ties TdVN and ICM, TdVN ties ICM, and DQN beats ICM and single-branch
+        run(4, "invdm+mgcl", [50] * 10, True), run(4, "invdm+mgcl", [43] * 10), run(4, "tdvn", [40] * 10),
+        run(4, "icm", [42] * 10), run(4, "dqn+her", [20] * 10), run(4, "dqn", [50] * 10), run(4, "a3c", [5] * 10)]
+    two = fig7_method_scores(results, 2)
+    assert two["frames"] == 12_000 and two["methods"]["invdm+mgcl multibranch"]["mean"][0] == 60.0
+    assert two["methods"]["a3c"]["mean"] == pytest.approx((5.0, np.sqrt(2), 2))  # std over seeds, ddof=1
+    rows = {r["claim"]: r for r in fig7_baseline_claims(results)}
+    # 2 goals: 10 of 10; 4 goals: multibranch ties DQN (4 of 5), single-branch wins over DQN+HER and A3C only (2 of 5)
+    assert (rows["C7a"]["wins"], rows["C7a"]["cells"], rows["C7a"]["verdict"]) == (16, 20, "partly (16/20)")
+    assert "4g: invdm+mgcl single-branch 43 vs dqn 50 (worse)" in rows["C7a"]["measured"]
+    # 2 goals: 4 of 4; 4 goals: TdVN ties ICM, ICM is behind DQN
+    assert (rows["C7b"]["wins"], rows["C7b"]["cells"]) == (6, 8) and "4g: tdvn 40 vs icm 42 (tie)" in rows["C7b"]["measured"]
+    assert all(r["verdict"] == "not measured" for r in fig7_baseline_claims(results[:1]))
+    curves = fig7_method_curves(results, 2, smooth=1)
+    assert curves["dqn"][1].shape == (1, 6) and curves["a3c"][1].shape == (2, 10)  # each method to its own shortest run
 
 
 def test_the_plateau_is_the_first_smoothed_window_at_a_fraction_of_the_runs_own_best():
