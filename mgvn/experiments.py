@@ -633,16 +633,19 @@ def fig7_label(result: dict) -> str:
     return f"{method} {'multibranch' if c.get('multibranch') else 'single-branch'}" if method == FIG7_METHOD else method
 
 
-def fig7_method_scores(results: Sequence[dict], num_goals: int, tail: float = 0.1) -> dict:
+def fig7_method_scores(results: Sequence[dict], num_goals: int, tail: float = 0.1,
+                       methods: Sequence[str] | None = None) -> dict:
     """The methods' scores in all four scenes with ``num_goals`` goals each, over the frames all runs have.
 
     Returns ``{"frames": F, "methods": {label: {"mean": (mean, std, n), "final": (...), "oracle": ...}}}``
     (labels by :func:`fig7_label`; std over seeds with ``ddof=1``). Every run is scored over its
     first ``F`` frames, the length of the panel's shortest run (a baseline cut shorter in frames
     shortens the range for all): ``mean`` over them, ``final`` over their last ``tail``.
+    ``methods``: only these labels (default: every method of the panel).
     """
     rs = [r for r in results if r.get("config", {}).get("scenes")
-          and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES) and r["config"]["num_goals"] == num_goals]
+          and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES) and r["config"]["num_goals"] == num_goals
+          and (methods is None or fig7_label(r) in methods)]
     if not rs:
         return {"frames": 0, "methods": {}}
     n = min(len(complete_curve(r)) for r in rs)
@@ -683,8 +686,9 @@ def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[
     - ``C7b``: the baselines fall in the paper's order, TdVN > ICM > each of DQN+HER, DQN and A3C
       (pairs: goal counts x 4).
 
-    Scores are :func:`fig7_method_scores` ``metric`` (the whole run by default: speed and reward).
-    A pair counts once both of its methods have runs; a win is a gap over :data:`MARGIN` of the oracle.
+    Scores are :func:`fig7_method_scores` ``metric`` (the whole run by default: speed and reward),
+    each pair over the frames both of its methods' runs have. A pair counts once both of its
+    methods have runs; a win is a gap over :data:`MARGIN` of the oracle.
     """
     def verdict(w, n):
         if n == 0:
@@ -699,8 +703,8 @@ def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[
     for cid, pp in pairs.items():
         w, n, notes = 0, 0, []
         for k in FIG7_GOALS:
-            cells = fig7_method_scores(results, k)["methods"]
             for a, b in pp:
+                cells = fig7_method_scores(results, k, methods=(a, b))["methods"]
                 if a not in cells or b not in cells:
                     continue
                 n += 1

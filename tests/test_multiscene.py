@@ -332,7 +332,7 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
     assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
 
 
-def test_c7_is_judged_pair_by_pair_over_the_frames_every_run_has():
+def test_c7_is_judged_pair_by_pair_over_the_frames_both_methods_have():
     def run(goals, method, curve, multibranch=False, seed=0):
         return _result(ALL, goals, multibranch, curve, seed=seed, method=method)
 
@@ -347,8 +347,11 @@ def test_c7_is_judged_pair_by_pair_over_the_frames_every_run_has():
     assert two["frames"] == 12_000 and two["methods"]["invdm+mgcl multibranch"]["mean"][0] == 60.0
     assert two["methods"]["a3c"]["mean"] == pytest.approx((5.0, np.sqrt(2), 2))  # std over seeds, ddof=1
     rows = {r["claim"]: r for r in fig7_baseline_claims(results)}
-    # 2 goals: 10 of 10; 4 goals: multibranch ties DQN (4 of 5), single-branch wins over DQN+HER and A3C only (2 of 5)
-    assert (rows["C7a"]["wins"], rows["C7a"]["cells"], rows["C7a"]["verdict"]) == (16, 20, "partly (16/20)")
+    # 2 goals: multibranch beats DQN over DQN's 6 windows (60 vs 10) but only ties TdVN over all 10 (36 vs 40): 9 of 10;
+    # 4 goals: multibranch ties DQN (4 of 5), single-branch wins over DQN+HER and A3C only (2 of 5)
+    assert (rows["C7a"]["wins"], rows["C7a"]["cells"], rows["C7a"]["verdict"]) == (15, 20, "partly (15/20)")
+    assert "2g: invdm+mgcl multibranch 36 vs tdvn 40 (tie)" in rows["C7a"]["measured"]
+    assert "2g: invdm+mgcl multibranch 60 vs dqn 10;" in rows["C7a"]["measured"]
     assert "4g: invdm+mgcl single-branch 43 vs dqn 50 (worse)" in rows["C7a"]["measured"]
     # 2 goals: 4 of 4; 4 goals: TdVN ties ICM, ICM is behind DQN
     assert (rows["C7b"]["wins"], rows["C7b"]["cells"]) == (6, 8) and "4g: tdvn 40 vs icm 42 (tie)" in rows["C7b"]["measured"]
