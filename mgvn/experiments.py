@@ -347,6 +347,10 @@ FIG7_MODELS = {"single-branch": False, "multibranch": True}  # name -> A3CConfig
 FIG7_METHODS = ("invdm+mgcl", "a3c", "icm", "dqn", "dqn+her", "tdvn")
 FIG7_DQN_METHODS = ("dqn", "dqn+her")
 FIG7_SINGLE_BRANCH_ONLY = ("icm", *FIG7_DQN_METHODS, "tdvn")
+# C7: the proposed model against the baselines, all four scenes, each goal count of FIG7_GOALS.
+# The paper's order (Sec. V-C): InvDM+MgCl (multi- and single-branch) > TdVN > ICM > DQN+HER, DQN, A3C.
+FIG7_BASELINES = ("tdvn", "icm", "dqn+her", "dqn", "a3c")
+FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
 # PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
 # that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
 # Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
@@ -504,6 +508,45 @@ def size_fig7_frames(pilot: Sequence[dict], budget_hours: float = FIG7_BUDGET_HO
     return {"better": better, "plateau": plateau, "fps": fps, "frames": frames, "hours": hours(frames), "cut": cut}
 
 
+FIG7_BASELINE_BUDGET_HOURS = 10.0  # the baselines' compute aim on this machine
+
+
+def size_fig7_baseline_frames(four_scene_frames: int, fps: dict[str, float],
+                              budget_hours: float = FIG7_BASELINE_BUDGET_HOURS, seeds: int = 3,
+                              step: int = 100_000) -> dict:
+    """The rule for the baselines' frames in Fig. 7 (all four scenes, each goal count of :data:`FIG7_GOALS`).
+
+    Every baseline of :data:`FIG7_BASELINES` trains ``four_scene_frames``, the frames of the
+    InvDM+MgCl runs it is compared with (the paper's x-axis is frames). If the runs
+    (baselines x goal counts x ``seeds``) at ``fps`` (method -> frames per second, e.g.
+    ``benchmarks/results/learners.json``) exceed ``budget_hours``, DQN and DQN+HER, the
+    methods that cost most per frame, are cut together to the largest multiple of ``step``
+    that fits; their curves then end early, and C7 compares each pair over the frames both have.
+
+    Returns ``frames`` (method -> frames), ``hours`` and ``cut``; raises ``ValueError`` when
+    even ``step`` frames of DQN do not fit.
+    """
+    missing = [m for m in FIG7_BASELINES if m not in fps]
+    if missing:
+        raise ValueError(f"no frames per second for {', '.join(missing)}")
+    runs = seeds * len(FIG7_GOALS)
+
+    def hours(frames):
+        return runs * sum(frames[m] / fps[m] for m in FIG7_BASELINES) / 3600
+
+    frames = {m: int(four_scene_frames) for m in FIG7_BASELINES}
+    cut = hours(frames) > budget_hours
+    if cut:
+        dqn = -(-int(four_scene_frames) // step) * step
+        while dqn > step and hours({**frames, **{m: dqn for m in FIG7_DQN_METHODS}}) > budget_hours:
+            dqn -= step
+        frames.update({m: min(dqn, int(four_scene_frames)) for m in FIG7_DQN_METHODS})
+        if hours(frames) > budget_hours:
+            raise ValueError(f"the baselines do not fit {budget_hours} hours even with DQN at {step:,} frames "
+                             f"({hours(frames):.1f} hours)")
+    return {"frames": frames, "hours": hours(frames), "cut": cut}
+
+
 def _fig7_cell(result: dict) -> tuple[tuple[str, ...], int, str]:
     c = result["config"]
     return tuple(c["scenes"]), int(c["num_goals"]), "multibranch" if c.get("multibranch") else "single-branch"
@@ -618,12 +661,6 @@ def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
                  "measured": "; ".join(notes) or "needs the scaling study (one scene and more, 4 goals each)",
                  "verdict": verdict(w, n), "wins": w, "cells": n})
     return rows
-
-
-# C7: the proposed model against the baselines, all four scenes, each goal count of FIG7_GOALS.
-# The paper's order (Sec. V-C): InvDM+MgCl (multi- and single-branch) > TdVN > ICM > DQN+HER, DQN, A3C.
-FIG7_BASELINES = ("tdvn", "icm", "dqn+her", "dqn", "a3c")
-FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
 
 
 def fig7_label(result: dict) -> str:

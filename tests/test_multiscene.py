@@ -14,7 +14,8 @@ from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_chec
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
 from mgvn.experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, MARGIN, fig7_baseline_claims, fig7_claims,
-                              fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, plateau_frame, run_name, size_fig7_frames)
+                              fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, plateau_frame, run_name,
+                              size_fig7_baseline_frames, size_fig7_frames)
 from mgvn.invdm import invdm_batch
 from mgvn.nets import BranchedLinear, MultigoalNet
 from mgvn.runner import identity_hash, run_identity, stored_identity
@@ -330,6 +331,23 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
     per_scene = fig7_curves(results, ALL, 2, smooth=1, scene="Bedroom")
     assert per_scene["multibranch"][1][0, 0] == 15.0
     assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
+
+
+def test_the_baselines_train_the_proposed_models_frames_unless_dqn_must_be_cut_to_fit():
+    fps = {"tdvn": 1000.0, "icm": 1000.0, "a3c": 1000.0, "dqn": 250.0, "dqn+her": 250.0}
+    # 3 seeds x 2 goal counts = 6 runs of each: 6 x (3 x 1000 s + 2 x 4000 s) = 18.3 hours
+    full = size_fig7_baseline_frames(1_000_000, fps, budget_hours=20.0)
+    assert not full["cut"] and set(full["frames"].values()) == {1_000_000}
+    assert full["hours"] == pytest.approx(6 * 11_000 / 3600)
+    # 10 hours: 6 x (3000 + 2 F / 250) <= 36,000 needs F <= 375,000, so 300,000 frames of DQN and DQN+HER
+    cut = size_fig7_baseline_frames(1_000_000, fps, budget_hours=10.0)
+    assert cut["cut"] and cut["frames"] == {"tdvn": 1_000_000, "icm": 1_000_000, "a3c": 1_000_000,
+                                            "dqn": 300_000, "dqn+her": 300_000}
+    assert cut["hours"] == pytest.approx(6 * 5400 / 3600)
+    with pytest.raises(ValueError, match="do not fit"):
+        size_fig7_baseline_frames(1_000_000, fps, budget_hours=2.0)
+    with pytest.raises(ValueError, match="no frames per second for tdvn"):
+        size_fig7_baseline_frames(1_000_000, {k: v for k, v in fps.items() if k != "tdvn"})
 
 
 def test_c7_is_judged_pair_by_pair_over_the_frames_both_methods_have():
