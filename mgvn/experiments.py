@@ -433,8 +433,7 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
 
 
 # The pilot that sizes FIG7_FRAMES (results/pilot-fig7/README.md): both models, all four scenes, 4 goals
-# per scene, a seed the grid does not use, trained to the placeholder's 2.4M frames.
-FIG7_PILOT_SEED = 10
+# per scene, a seed the grid does not use (10), trained to the placeholder's 2.4M frames.
 FIG7_BUDGET_HOURS = 8.0  # the InvDM+MgCl grid's compute aim on this machine (the baselines have their own)
 
 
