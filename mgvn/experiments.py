@@ -80,10 +80,7 @@ def curves_by_method(results: Sequence[dict], scene: str, num_goals: int, smooth
               and r["config"]["method"] == method]
         if not rs:
             continue
-        n = min(len(complete_curve(r)) for r in rs)
-        c = np.array([smooth_curve(complete_curve(r)[:n], smooth) for r in rs])
-        frames = np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:]
-        out[method] = (frames, c)
+        out[method] = _stack_stored([complete_curve(r) for r in rs], rs[0]["curve_frames"], smooth)
     return out
 
 
@@ -93,6 +90,13 @@ def smooth_curve(curve: Sequence[float], window: int = 5) -> np.ndarray:
     if window <= 1 or len(c) < window:
         return c
     return np.convolve(c, np.ones(window) / window, mode="valid")
+
+
+def _stack_stored(raw: Sequence[np.ndarray], curve_frames: Sequence[int], smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stored runs' curves ``raw`` as ``(frames (T,), curves (S, T))``: cut to the shortest, smoothed."""
+    n = min(len(c) for c in raw)
+    c = np.array([smooth_curve(x[:n], smooth) for x in raw])
+    return np.asarray(curve_frames[:n])[n - c.shape[1]:], c
 
 
 def stack_curves(results: Sequence, window: int = 5) -> tuple[np.ndarray, np.ndarray]:
@@ -585,9 +589,7 @@ def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, 
             continue
         raw = [complete_curve(r) if scene is None else
                np.asarray(r["scene_curves"][scene], dtype=float)[:len(complete_curve(r))] for r in rs]
-        n = min(len(c) for c in raw)
-        c = np.array([smooth_curve(x[:n], smooth) for x in raw])
-        out[model] = (np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:], c)
+        out[model] = _stack_stored(raw, rs[0]["curve_frames"], smooth)
     return out
 
 
@@ -669,6 +671,12 @@ def fig7_label(result: dict) -> str:
     return f"{method} {'multibranch' if c.get('multibranch') else 'single-branch'}" if method == FIG7_METHOD else method
 
 
+def _fig7_panel(results: Sequence[dict], num_goals: int) -> list[dict]:
+    """The runs of one comparison panel of Fig. 7: all four scenes, ``num_goals`` goals each, any method."""
+    return [r for r in results if r.get("config", {}).get("scenes")
+            and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES) and r["config"]["num_goals"] == num_goals]
+
+
 def fig7_method_scores(results: Sequence[dict], num_goals: int, tail: float = 0.1,
                        methods: Sequence[str] | None = None) -> dict:
     """The methods' scores in all four scenes with ``num_goals`` goals each, over the frames all runs have.
@@ -679,9 +687,7 @@ def fig7_method_scores(results: Sequence[dict], num_goals: int, tail: float = 0.
     shortens the range for all): ``mean`` over them, ``final`` over their last ``tail``.
     ``methods``: only these labels (default: every method of the panel).
     """
-    rs = [r for r in results if r.get("config", {}).get("scenes")
-          and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES) and r["config"]["num_goals"] == num_goals
-          and (methods is None or fig7_label(r) in methods)]
+    rs = [r for r in _fig7_panel(results, num_goals) if methods is None or fig7_label(r) in methods]
     if not rs:
         return {"frames": 0, "methods": {}}
     n = min(len(complete_curve(r)) for r in rs)
@@ -702,16 +708,10 @@ def fig7_method_curves(results: Sequence[dict], num_goals: int, smooth: int = 5)
     smoothed over ``smooth`` 2000-frame windows.
     """
     groups: dict = {}
-    for r in results:
-        if (r.get("config", {}).get("scenes") and tuple(r["config"]["scenes"]) == tuple(FIG7_SCENES)
-                and r["config"]["num_goals"] == num_goals):
-            groups.setdefault(fig7_label(r), []).append(r)
-    out = {}
-    for label, rs in groups.items():
-        n = min(len(complete_curve(r)) for r in rs)
-        c = np.array([smooth_curve(complete_curve(r)[:n], smooth) for r in rs])
-        out[label] = (np.asarray(rs[0]["curve_frames"][:n])[n - c.shape[1]:], c)
-    return out
+    for r in _fig7_panel(results, num_goals):
+        groups.setdefault(fig7_label(r), []).append(r)
+    return {label: _stack_stored([complete_curve(r) for r in rs], rs[0]["curve_frames"], smooth)
+            for label, rs in groups.items()}
 
 
 def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
