@@ -256,14 +256,15 @@ def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
 
 
 def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
+    from .experiments import FIG7_FRAMES, FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
 
     g = sub.add_parser("fig7", parents=[debug],
                        help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
     g.add_argument("--out", default="results/fig7")
     g.add_argument("--frames", type=frames_per_scene_count, default=None,
                    help='training frames per run: one number, or JSON per number of scenes, e.g. \'{"1": 300000, '
-                        '"4": 2400000}\' (default: mgvn.experiments.FIG7_FRAMES, placeholders until a pilot sizes them)')
+                        '"4": 2400000}\' (default: mgvn.experiments.FIG7_FRAMES, sized by the pilot in '
+                        f'results/pilot-fig7: {", ".join(f"{k} scene(s) {n:,}" for k, n in FIG7_FRAMES.items())})')
     g.add_argument("--goals", nargs="*", type=positive_int, default=None,
                    help=f"goals per scene of the all-scenes part (default {' '.join(map(str, FIG7_GOALS))}); "
                         "none (--goals with nothing after it) leaves that part out")

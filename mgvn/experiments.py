@@ -355,12 +355,13 @@ FIG7_SINGLE_BRANCH_ONLY = ("icm", *FIG7_DQN_METHODS, "tdvn")
 # The paper's order (Sec. V-C): InvDM+MgCl (multi- and single-branch) > TdVN > ICM > DQN+HER, DQN, A3C.
 FIG7_BASELINES = ("tdvn", "icm", "dqn+her", "dqn", "a3c")
 FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
-# PLACEHOLDER, NOT MEASURED: training frames per run by number of scenes, to be sized by a pilot so
-# that the better model reaches its plateau (results/fig7/README.md will state the measured budget).
-# Until then each is the sum of the scenes' Fig. 6 budgets (FIG6_FRAMES): one agent doing every
-# scene's work in one run.
-FIG7_FRAMES = {k: sum(FIG6_FRAMES[s] for s in FIG7_SCENES[:k]) for k in FIG7_SCALING}
-FIG7_FRAMES_ARE_PLACEHOLDERS = True
+# Training frames per run by number of scenes, sized by the pilot in results/pilot-fig7/ with the rule
+# stated there before it ran (size_fig7_frames): the better model (single-branch) reaches 90% of its best
+# at 946,000 frames, 1,000,000 rounded up; at the pilot's speeds the 27 runs would exceed 8 hours, so the
+# four-scene length is cut to 900,000 (7.5 hours), and the other numbers of scenes follow by their share.
+# tests/test_multiscene.py checks that these are what the rule gives for the stored pilot.
+FIG7_FRAMES = {1: 200_000, 2: 400_000, 3: 700_000, 4: 900_000}
+FIG7_FRAMES_ARE_PLACEHOLDERS = False
 
 
 def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
@@ -379,7 +380,7 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     point of the scaling study: with one scene the multibranch network has one branch, the
     single-branch network, so it is the single-branch run (the analysis uses it for both).
     ``frames`` maps the number of scenes to training frames per run (default
-    :data:`FIG7_FRAMES`, placeholders until a pilot sizes them); ``overrides`` set any other
+    :data:`FIG7_FRAMES`, sized by the pilot); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
 
     ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method (``a3c``, ``icm``) is an
@@ -436,8 +437,8 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     return out
 
 
-# The pilot that sizes FIG7_FRAMES (results/pilot-fig7/README.md): both models, all four scenes, 4 goals
-# per scene, a seed the grid does not use (10), trained to the placeholder's 2.4M frames.
+# The pilot that sized FIG7_FRAMES (results/pilot-fig7/README.md): both models, all four scenes, 4 goals
+# per scene, a seed the grid does not use (10), trained to 2.4M frames (the four scenes' Fig. 6 budgets).
 FIG7_BUDGET_HOURS = 8.0  # the InvDM+MgCl grid's compute aim on this machine (the baselines have their own)
 
 

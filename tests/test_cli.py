@@ -223,10 +223,14 @@ def test_fig7_methods_add_the_dqn_baselines(capsys, no_work, tmp_path):
     assert rc == 2 and "no runs" in err, err
 
 
-def test_fig7_warns_that_its_default_frames_are_placeholders(capsys, no_work, tmp_path):
+def test_fig7_defaults_to_the_frames_the_pilot_sized(capsys, no_work, tmp_path):
+    from mgvn.experiments import FIG7_FRAMES
+
     rc, _, err = cli(["fig7", "--seeds", "1", "--models", "multibranch", "--out", str(tmp_path)], capsys)
-    assert rc == 0 and "placeholders" in err, err
+    assert rc == 0 and "placeholders" not in err, err
     cfgs = no_work[0][1]
+    assert {len(c.scenes): c.total_frames for c in cfgs} == FIG7_FRAMES == {1: 200_000, 2: 400_000, 3: 700_000,
+                                                                            4: 900_000}
     assert {c.scenes for c in cfgs} == {("Bathroom",), ("Bathroom", "Bedroom"), ("Bathroom", "Bedroom", "Kitchen"),
                                         ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")}
 

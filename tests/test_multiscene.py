@@ -291,8 +291,8 @@ def test_the_fig7_grid_lists_each_configuration_once_under_a_readable_unique_nam
     assert len(cfgs) == 2 * (4 + 1 + 2 + 2)
     assert "Bathroom+Bedroom+Kitchen+LivingRoom-s0_2goals_invdm+mgcl_multibranch_seed0" in names
     assert "Bathroom-s0_4goals_invdm+mgcl_single-branch_seed1" in names
-    assert {c.method for c in cfgs} == {"invdm+mgcl"} and FIG7_FRAMES_ARE_PLACEHOLDERS
-    assert {c.total_frames for c in cfgs if len(c.scenes) == 4} == {FIG7_FRAMES[4]}
+    assert {c.method for c in cfgs} == {"invdm+mgcl"}
+    assert all(c.total_frames == FIG7_FRAMES[len(c.scenes)] for c in cfgs)
     assert not any(c.multibranch for c in cfgs if len(c.scenes) == 1)
     assert run_name(A3CConfig(scene="Bathroom")) == "Bathroom-s0_2goals_a3c_seed0"  # a one-scene run's name is unchanged
     with pytest.raises(ValueError, match="frames gives no"):
