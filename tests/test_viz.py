@@ -379,6 +379,17 @@ def test_the_four_methods_have_four_colours():
     assert len(colours) == 4 and agent_color("invdm (2 seeds)") == agent_color("invdm")
 
 
+def test_every_line_of_fig7_has_its_own_colour_and_a_network_keeps_it_across_panels():
+    from mgvn.experiments import FIG7_BASELINES, FIG7_PROPOSED
+    from mgvn.viz.plots import agent_color
+
+    labels = (*FIG7_PROPOSED, *FIG7_BASELINES, "oracle", "random")
+    assert len({agent_color(m, i) for i, m in enumerate(labels)}) == len(labels)
+    # the index in a panel does not matter: a panel with one network colours it as a panel with both
+    assert agent_color("multibranch", 0) == agent_color("multibranch", 1) == agent_color("invdm+mgcl multibranch")
+    assert agent_color("dqn+her (3 seeds)") != agent_color("dqn (3 seeds)")
+
+
 def test_learning_curve_band_is_the_sample_std_over_seeds_and_styles_apply_per_label():
     import matplotlib
 

@@ -22,7 +22,12 @@ __all__ = ["STYLE", "style", "agent_color", "learning_curves", "health_traces", 
 # One colour per kind of agent, the same here, in the 3D scenes and in the explorer.
 AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "trained": (0.20, 0.70, 0.25),
                 "a3c": (0.20, 0.70, 0.25), "invdm": (0.60, 0.30, 0.80), "mgcl": (0.85, 0.20, 0.55),
-                "invdm+mgcl": (0.05, 0.55, 0.60)}
+                "invdm+mgcl": (0.05, 0.55, 0.60),
+                # Fig. 7: the two networks, alone and as InvDM+MgCl's labels, and the baselines
+                "single-branch": (0.95, 0.75, 0.1), "multibranch": (0.1, 0.75, 0.75),
+                "invdm+mgcl single-branch": (0.95, 0.75, 0.1), "invdm+mgcl multibranch": (0.1, 0.75, 0.75),
+                "icm": (0.55, 0.35, 0.2), "dqn": (0.45, 0.45, 0.45), "dqn+her": (0.1, 0.1, 0.1),
+                "tdvn": (0.45, 0.25, 0.65)}
 _EXTRA_COLORS = [(0.95, 0.75, 0.1), (0.1, 0.75, 0.75), (0.55, 0.35, 0.2), (0.4, 0.4, 0.4)]
 GOAL_COLOR = (1.0, 0.78, 0.05)
 
@@ -59,8 +64,9 @@ def style():
 
 
 def agent_color(name: str, index: int = 0):
-    """The colour of an agent named ``name`` ("random", "oracle", "a3c", ...), else one of a fixed cycle."""
-    key = name.lower().split()[0] if name else ""
+    """The colour of an agent named ``name`` ("random", "oracle", "a3c", "invdm (3 seeds)", ...): that of the
+    longest name of :data:`AGENT_COLORS` it starts with, else ``index`` in a fixed cycle."""
+    key = name.lower() if name else ""
     for k in sorted(AGENT_COLORS, key=len, reverse=True):  # longest first: "invdm+mgcl" before "invdm"
         if key.startswith(k):
             return AGENT_COLORS[k]
