@@ -546,7 +546,7 @@ def _run(a) -> int:
 
 def _run_fig7(a) -> None:
     from .a3c import A3CConfig
-    from .experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
+    from .experiments import (FIG7_FRAMES, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
                               FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid)
     from .scenes.graph import load_scene
 
@@ -595,8 +595,6 @@ def _run_fig7(a) -> None:
             _check_training(biggest, parallel=min(a.parallel, len(cfgs)))
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))
     executor = _make_executor(a)
-    if a.frames is None and FIG7_FRAMES_ARE_PLACEHOLDERS:  # once every check has passed
-        _warn("the default --frames (mgvn.experiments.FIG7_FRAMES) are placeholders until a pilot sizes them")
     paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
     print(f"{len(paths)} results in {a.out}")
 

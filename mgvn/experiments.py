@@ -361,7 +361,6 @@ FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
 # four-scene length is cut to 900,000 (7.5 hours), and the other numbers of scenes follow by their share.
 # tests/test_multiscene.py checks that these are what the rule gives for the stored pilot.
 FIG7_FRAMES = {1: 200_000, 2: 400_000, 3: 700_000, 4: 900_000}
-FIG7_FRAMES_ARE_PLACEHOLDERS = False
 
 
 def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),

@@ -13,7 +13,7 @@ import torch
 from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_checkpoint, observation_tensor, train
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
-from mgvn.experiments import (FIG7_FRAMES, FIG7_FRAMES_ARE_PLACEHOLDERS, MARGIN, RESULTS_DIR, fig7_baseline_claims,
+from mgvn.experiments import (FIG7_FRAMES, MARGIN, RESULTS_DIR, fig7_baseline_claims,
                               fig7_claims, fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, load_results,
                               plateau_frame, run_name, size_fig7_baseline_frames, size_fig7_frames)
 from mgvn.invdm import invdm_batch
@@ -334,13 +334,7 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
 
 
 def test_the_fig7_frames_are_what_the_rule_gives_for_the_stored_pilot():
-    pilot_dir = RESULTS_DIR / "pilot-fig7"
-    pilot = load_results(pilot_dir) if pilot_dir.is_dir() else []
-    models = {"multibranch" if r["config"].get("multibranch") else "single-branch" for r in pilot}
-    if FIG7_FRAMES_ARE_PLACEHOLDERS:  # until both pilot runs are in; then the rule must replace the placeholders
-        assert models != {"single-branch", "multibranch"}, "the pilot is complete: set FIG7_FRAMES by its rule"
-    else:
-        assert size_fig7_frames(pilot)["frames"] == FIG7_FRAMES
+    assert size_fig7_frames(load_results(RESULTS_DIR / "pilot-fig7"))["frames"] == FIG7_FRAMES
 
 
 def test_the_baselines_train_the_proposed_models_frames_unless_dqn_must_be_cut_to_fit():
