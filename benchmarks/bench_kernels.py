@@ -23,7 +23,8 @@ how much of its time is spent beside the network.
     python benchmarks/bench_kernels.py [--branches 4] [--repeats 200] [--out FILE]
 
 ``--branches 4``: the multibranch network of Fig. 7 (the samples spread evenly over the
-branches, as in the trainer's batches). Writes ``benchmarks/results/kernels.json`` by default.
+branches, as in the trainer's batches). Writes ``benchmarks/results/kernels.json``
+(``kernels-4branches.json`` with ``--branches 4``) unless ``--out`` is given.
 """
 
 from __future__ import annotations
@@ -46,21 +47,10 @@ from mgvn.a3c import SharedRMSprop, a3c_losses, clip_grad_norm_by_part  # noqa: 
 from mgvn.flatparams import flatten_gradients_, flatten_parameters_  # noqa: E402
 from mgvn.nets import NUM_ACTIONS, MultigoalNet, count_flops_per_frame  # noqa: E402
 
+from bench_train import matmul_gflops  # noqa: E402 (this folder; the compute limit's rate)
+from profile_train import make_learner  # noqa: E402 (this folder)
+
 T, B, G = 5, 8, 4  # t_max, environments per learner, goals
-
-
-def matmul_gflops(n: int = 1024, reps: int = 20) -> float:
-    """The compute limit's rate (``bench_train.py``'s matrix multiply), after a warm-up, best of 3 blocks."""
-    a, b = torch.randn(n, n), torch.randn(n, n)
-    for _ in range(5):
-        a @ b
-    best = float("inf")
-    for _ in range(3):
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            a @ b
-        best = min(best, time.perf_counter() - t0)
-    return 2 * n ** 3 * reps / best / 1e9
 
 
 def per_call_seconds(fn, repeats: int) -> float:
@@ -153,8 +143,6 @@ def main(argv=None) -> int:
     seconds["step"] -= per_call_seconds(copy_only, a.repeats)  # the restore is not part of the step
     rollout_s = sum(seconds.values())
     # the whole learner beside it, in the same run: A3C on the Bathroom, or on the four scenes with branches
-    from profile_train import make_learner  # noqa: E402 (this folder)
-
     scenes = "Bathroom" if a.branches == 1 else "+".join(["Bathroom", "Bedroom", "Kitchen", "LivingRoom"][:a.branches])
     learner = make_learner("a3c", scenes, B, num_goals=G, multibranch=a.branches > 1)
     for _ in range(20):

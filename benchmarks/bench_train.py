@@ -114,12 +114,17 @@ def bench_sb3(scene_name: str, frames: int, num_envs: int = 16) -> dict:
 
 
 def matmul_gflops(n: int = 1024, reps: int = 20) -> float:
+    """Matrix-multiply rate on all of torch's threads (the compute limit's), after a warm-up, best of 3 blocks."""
     a, b = torch.randn(n, n), torch.randn(n, n)
-    a @ b
-    t0 = time.perf_counter()
-    for _ in range(reps):
+    for _ in range(5):
         a @ b
-    return 2 * n ** 3 * reps / (time.perf_counter() - t0) / 1e9
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            a @ b
+        best = min(best, time.perf_counter() - t0)
+    return 2 * n ** 3 * reps / best / 1e9
 
 
 def _git(*args, cwd=ROOT) -> str:
