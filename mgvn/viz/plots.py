@@ -25,9 +25,9 @@ AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "tra
                 "invdm+mgcl": (0.05, 0.55, 0.60),
                 # Fig. 7: the two networks, alone and as InvDM+MgCl's labels, and the baselines
                 "single-branch": (0.95, 0.75, 0.1), "multibranch": (0.1, 0.75, 0.75),
-                "invdm+mgcl single-branch": (0.95, 0.75, 0.1), "invdm+mgcl multibranch": (0.1, 0.75, 0.75),
                 "icm": (0.55, 0.35, 0.2), "dqn": (0.45, 0.45, 0.45), "dqn+her": (0.1, 0.1, 0.1),
                 "tdvn": (0.45, 0.25, 0.65)}
+AGENT_COLORS.update({f"invdm+mgcl {m}": AGENT_COLORS[m] for m in ("single-branch", "multibranch")})
 _EXTRA_COLORS = [(0.95, 0.75, 0.1), (0.1, 0.75, 0.75), (0.55, 0.35, 0.2), (0.4, 0.4, 0.4)]
 GOAL_COLOR = (1.0, 0.78, 0.05)
 
