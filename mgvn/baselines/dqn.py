@@ -11,30 +11,30 @@ environment frames), checkpoints and result files are those of A3C (:mod:`mgvn.r
 Settings (the paper gives none for its baselines, Sec. V-C; each is its source's
 value unless the last column says how it was scaled to this task):
 
-===========================  ===========  ===================================================================
-setting                      value        source
-===========================  ===========  ===================================================================
-``lr`` (Adam)                1e-4         CleanRL ``dqn_atari.py`` ``learning_rate``
-``gamma``                    0.99         CleanRL; the paper's A3C (Sec. V)
-``batch_size``               32           CleanRL
-``buffer_size``              100,000      CleanRL 1,000,000 (Atari, 10M frames); ours is 1/3 of a 300k-frame
-                                          Fig. 6 run and stores state/goal indices (2.2 MB), not images
-``start_e`` -> ``end_e``     1 -> 0.01    CleanRL
-``exploration_fraction``     0.10         CleanRL: epsilon reaches ``end_e`` after 10% of the frames
-``learning_starts``          10,000       CleanRL 80,000 of 10M frames; scaled to our 0.1-1M-frame runs
-                                          (CleanRL's ``dqn.py`` for CartPole: 10,000 of 500k)
-``train_frequency``          4            CleanRL: one gradient step every 4 frames
-``target_network_frequency``  1,000       CleanRL (frames between target copies)
-``tau``                      1.0          CleanRL (a hard copy)
-loss                         MSE          CleanRL ``F.mse_loss(td_target, old_val)`` (Mnih et al. clip the
-                                          error, i.e. Huber; CleanRL and we do not); no gradient clipping
-``num_envs``                 1            CleanRL (one environment, one frame per step)
-``her_k``                    4            Andrychowicz et al. 2017 (k = 4 "future"); SB3 ``n_sampled_goal=4``
-``her_strategy``             future       Andrychowicz et al. 2017
-``her_goals``                candidates   ours: only goal-candidate views serve as goals (:mod:`.her`)
-evaluation epsilon           0.05         CleanRL's ``evaluate`` (the "sampling" policy of a result file)
-``max_episode_steps``        5,000        the environment's cap, as A3C (a truncation bootstraps, see 4.)
-===========================  ===========  ===================================================================
+============================  ===========  ===================================================================
+setting                       value        source
+============================  ===========  ===================================================================
+``lr`` (Adam)                 1e-4         CleanRL ``dqn_atari.py`` ``learning_rate``
+``gamma``                     0.99         CleanRL; the paper's A3C (Sec. V)
+``batch_size``                32           CleanRL
+``buffer_size``               100,000      CleanRL 1,000,000 (Atari, 10M frames); ours is a seventh of a
+                                           700k-frame Fig. 7 run and stores state/goal indices (2.2 MB), not images
+``start_e`` -> ``end_e``      1 -> 0.01    CleanRL
+``exploration_fraction``      0.10         CleanRL: epsilon reaches ``end_e`` after 10% of the frames
+``learning_starts``           10,000       CleanRL 80,000 of 10M frames; scaled to our 0.1-1M-frame runs
+                                           (CleanRL's ``dqn.py`` for CartPole: 10,000 of 500k)
+``train_frequency``           4            CleanRL: one gradient step every 4 frames
+``target_network_frequency``  1,000        CleanRL (frames between target copies)
+``tau``                       1.0          CleanRL (a hard copy)
+loss                          MSE          CleanRL ``F.mse_loss(td_target, old_val)`` (Mnih et al. clip the
+                                           error, i.e. Huber; CleanRL and we do not); no gradient clipping
+``num_envs``                  1            CleanRL (one environment, one frame per step)
+``her_k``                     4            Andrychowicz et al. 2017 (k = 4 "future"); SB3 ``n_sampled_goal=4``
+``her_strategy``              future       Andrychowicz et al. 2017
+``her_goals``                 candidates   ours: only goal-candidate views serve as goals (:mod:`.her`)
+evaluation epsilon            0.05         CleanRL's ``evaluate`` (the "sampling" policy of a result file)
+``max_episode_steps``         5,000        the environment's cap, as A3C (a truncation bootstraps, see 4.)
+============================  ===========  ===================================================================
 
 Implementation details, each marked in the code:
 
@@ -109,6 +109,8 @@ class DQNConfig:
     """Environment frames over all environments."""
     num_envs: int = 1  # CleanRL
     """Environments stepped at once; each step is ``num_envs`` frames."""
+    # DEVIATION: CleanRL keeps 1,000,000 transitions and learns after 80,000 frames, for 10M Atari frames;
+    # both are scaled to this task's runs of up to a million frames (book: How we read the paper, read-dqn-scaled)
     buffer_size: int = 100_000
     """Transitions the replay buffer holds (indices, not images: detail 1)."""
     lr: float = 1e-4  # CleanRL learning_rate
@@ -135,7 +137,7 @@ class DQNConfig:
     """HER: relabelled transitions per transition (``future``)."""
     her_strategy: str = "future"  # Andrychowicz et al. 2017
     """HER: ``future`` (goals reached later in the episode) or ``final`` (the last one)."""
-    her_goals: str = "candidates"
+    her_goals: str = "candidates"  # an interpretation (book: How we read the paper, read-her-goals)
     """HER: which reached states may serve as goals: ``candidates`` (the scene's goal candidates) or ``any``."""
     seed: int = 0
     """One seed for the network, the environments, exploration, sampling and HER."""
