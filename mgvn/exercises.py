@@ -439,3 +439,32 @@ def check_her_future(fn) -> str:
         assert got <= want, f"{where}\nthese cannot be drawn: {sorted(got - want)}"
         assert got == want, f"{where}\nmissing: {sorted(want - got)}"
     return f"HER 'future' relabelling: all {len(cases)} episodes agree with mgvn.exercises.future_relabels"
+
+
+def check_td_targets(fn) -> str:
+    """``fn(rewards (B,), terminated (B,) bool, next_q (B, 3), gamma) -> (B,)``: DQN's one-step targets.
+
+    ``y = r + gamma * max_a' next_q[a'] * (1 - terminated)`` as :func:`mgvn.baselines.dqn.td_targets`
+    computes it: the best action's value (not the mean, not the first), and no bootstrap past
+    a reached goal. The first case is by hand: rewards ``[0, 1, 0]``, terminated ``[F, T, F]``,
+    ``next_q [[0.1, 0.5, 0.2], [0.9, 0.9, 0.9], [-0.2, -0.1, -0.3]]``, gamma 0.9 ->
+    ``[0.45, 1.0, -0.09]``.
+    """
+    from .baselines.dqn import td_targets
+
+    cases = [(torch.tensor([0.0, 1.0, 0.0]), torch.tensor([False, True, False]),
+              torch.tensor([[0.1, 0.5, 0.2], [0.9, 0.9, 0.9], [-0.2, -0.1, -0.3]]), 0.9)]
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        b = int(rng.integers(1, 40))
+        done = torch.from_numpy(rng.random(b) < 0.3)
+        cases.append((done.float() * torch.from_numpy(rng.random(b) < 0.8).float(), done,
+                      torch.from_numpy(rng.normal(size=(b, 3))), float(rng.uniform(0.5, 0.999))))
+    for k, (r, done, next_q, gamma) in enumerate(cases):
+        want = td_targets(r.double(), done, next_q.double(), gamma)
+        got = torch.as_tensor(fn(r.clone(), done.clone(), next_q.clone(), gamma), dtype=torch.float64)
+        assert got.shape == want.shape, f"case {k}: shape {tuple(got.shape)}, expected {tuple(want.shape)} (one target per transition)"
+        assert torch.allclose(got, want, rtol=1e-5, atol=1e-6), (
+            f"case {k} (B={len(r)}, gamma={gamma:.3g}): got {np.round(got.numpy(), 4).tolist()[:6]}, "
+            f"expected {np.round(want.numpy(), 4).tolist()[:6]}")
+    return f"DQN's targets: all {len(cases)} cases agree with mgvn.baselines.dqn.td_targets"

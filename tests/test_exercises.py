@@ -286,3 +286,21 @@ def test_the_her_checker_agrees_with_her_relabel_and_rejects_near_misses():
     for fn in (strictly_later, whole_episode, any_state, never_rewarded):
         with pytest.raises(AssertionError):
             exercises.check_her_future(fn)
+
+
+def test_the_td_target_checker_takes_the_hand_computed_values_and_rejects_near_misses():
+    right = lambda r, d, q, g: r + g * q.max(1).values * (~d).float()  # noqa: E731
+    assert "agree" in exercises.check_td_targets(right)
+    r, d, q = torch.tensor([0.0, 1.0, 0.0]), torch.tensor([False, True, False]), \
+        torch.tensor([[0.1, 0.5, 0.2], [0.9, 0.9, 0.9], [-0.2, -0.1, -0.3]])
+    assert torch.allclose(right(r, d, q, 0.9), torch.tensor([0.45, 1.0, -0.09]))  # the docstring's case by hand
+    wrong = {
+        "bootstraps past the goal": lambda r, d, q, g: r + g * q.max(1).values,
+        "the mean over actions": lambda r, d, q, g: r + g * q.mean(1) * (~d).float(),
+        "the first action's value": lambda r, d, q, g: r + g * q[:, 0] * (~d).float(),
+        "no discount": lambda r, d, q, g: r + q.max(1).values * (~d).float(),
+        "one number for the batch": lambda r, d, q, g: (r + g * q.max(1).values * (~d).float()).mean(),
+    }
+    for name, fn in wrong.items():
+        with pytest.raises(AssertionError):
+            exercises.check_td_targets(fn)
