@@ -256,7 +256,8 @@ def _add_grid_run_args(g: argparse.ArgumentParser) -> None:
 
 
 def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG7_FRAMES, FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS, FIG7_SCALING
+    from .experiments import (FIG7_BASELINE_FRAMES, FIG7_FRAMES, FIG7_GOALS, FIG7_METHOD, FIG7_METHODS, FIG7_MODELS,
+                              FIG7_SCALING)
 
     g = sub.add_parser("fig7", parents=[debug],
                        help="run (or continue) the Fig. 7 grid: one agent in several scenes, single- and multibranch")
@@ -264,7 +265,9 @@ def _add_fig7_parser(sub, debug: argparse.ArgumentParser) -> None:
     g.add_argument("--frames", type=frames_per_scene_count, default=None,
                    help='training frames per run: one number, or JSON per number of scenes, e.g. \'{"1": 300000, '
                         '"4": 2400000}\' (default: mgvn.experiments.FIG7_FRAMES, sized by the pilot in '
-                        f'results/pilot-fig7: {", ".join(f"{k} scene(s) {n:,}" for k, n in FIG7_FRAMES.items())})')
+                        f'results/pilot-fig7: {", ".join(f"{k} scene(s) {n:,}" for k, n in FIG7_FRAMES.items())}; '
+                        "four-scene dqn and dqn+her runs: FIG7_BASELINE_FRAMES, "
+                        f'{", ".join(f"{m} {n:,}" for m, n in FIG7_BASELINE_FRAMES.items())}, sized to fit 10 hours)')
     g.add_argument("--goals", nargs="*", type=positive_int, default=None,
                    help=f"goals per scene of the all-scenes part (default {' '.join(map(str, FIG7_GOALS))}); "
                         "none (--goals with nothing after it) leaves that part out")
@@ -546,8 +549,7 @@ def _run(a) -> int:
 
 def _run_fig7(a) -> None:
     from .a3c import A3CConfig
-    from .experiments import (FIG7_FRAMES, FIG7_GOALS, FIG7_METHOD, FIG7_MODELS,
-                              FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid)
+    from .experiments import FIG7_GOALS, FIG7_METHOD, FIG7_MODELS, FIG7_SCALING, FIG7_SCENES, fig7_grid, run_grid
     from .scenes.graph import load_scene
 
     goal_counts = FIG7_GOALS if a.goals is None else tuple(a.goals)
@@ -559,7 +561,7 @@ def _run_fig7(a) -> None:
         raise UsageError("--goals and --scaling both empty: the grid has no runs")
     counts = sorted(({len(FIG7_SCENES)} if goal_counts else set()) | set(scaling))  # numbers of scenes of the grid
     if a.frames is None:
-        frames = dict(FIG7_FRAMES)
+        frames = None  # FIG7_FRAMES, and FIG7_BASELINE_FRAMES for the baselines it cuts (fig7_grid)
     elif isinstance(a.frames, int):
         frames = {k: a.frames for k in counts}
     else:

@@ -361,6 +361,11 @@ FIG7_PROPOSED = ("invdm+mgcl multibranch", "invdm+mgcl single-branch")
 # four-scene length is cut to 900,000 (7.5 hours), and the other numbers of scenes follow by their share.
 # tests/test_multiscene.py checks that these are what the rule gives for the stored pilot.
 FIG7_FRAMES = {1: 200_000, 2: 400_000, 3: 700_000, 4: 900_000}
+# The baselines' four-scene runs that the rule of size_fig7_baseline_frames cut: at the speeds of
+# benchmarks/results/learners.json the 30 baseline runs at FIG7_FRAMES[4] would take 11.5 hours, so DQN
+# and DQN+HER train 700,000 frames (9.7 hours in all); the other baselines train FIG7_FRAMES.
+# tests/test_multiscene.py checks that these are what the rule gives for the stored benchmark.
+FIG7_BASELINE_FRAMES = {"dqn": 700_000, "dqn+her": 700_000}
 
 
 def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
@@ -379,7 +384,8 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     point of the scaling study: with one scene the multibranch network has one branch, the
     single-branch network, so it is the single-branch run (the analysis uses it for both).
     ``frames`` maps the number of scenes to training frames per run (default
-    :data:`FIG7_FRAMES`, sized by the pilot); ``overrides`` set any other
+    :data:`FIG7_FRAMES`, sized by the pilot, with :data:`FIG7_BASELINE_FRAMES` for the runs of those
+    baselines in all of ``scenes``: the stored grid); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
 
     ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method (``a3c``, ``icm``) is an
@@ -399,6 +405,7 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     dqn_overrides = {k: v for k, v in overrides.items() if k in dqn_fields}
     tdvn_fields = {f.name for f in dataclasses.fields(TdVNConfig)}
     tdvn_overrides = {k: v for k, v in overrides.items() if k in tdvn_fields}
+    cut = FIG7_BASELINE_FRAMES if frames is None else {}  # explicit frames hold for every method
     frames = dict(FIG7_FRAMES if frames is None else frames)
     unknown = [m for m in models if m not in FIG7_MODELS]
     if unknown:
@@ -422,15 +429,15 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
                     if key in seen:
                         continue
                     seen.add(key)
+                    n = int(cut[method] if method in cut and len(sc) == len(scenes) else frames[len(sc)])
                     if method == "tdvn":
-                        cfg = TdVNConfig(scenes=sc, num_goals=k, seed=seed, total_frames=int(frames[len(sc)]),
-                                         **tdvn_overrides)
+                        cfg = TdVNConfig(scenes=sc, num_goals=k, seed=seed, total_frames=n, **tdvn_overrides)
                     elif method in FIG7_DQN_METHODS:
                         cfg = DQNConfig(scenes=sc, num_goals=k, method=method, seed=seed, num_envs=len(sc),
-                                        total_frames=int(frames[len(sc)]), **dqn_overrides)
+                                        total_frames=n, **dqn_overrides)
                     else:
                         cfg = A3CConfig(scenes=sc, num_goals=k, method=method, multibranch=multibranch, seed=seed,
-                                        total_frames=int(frames[len(sc)]), **overrides)
+                                        total_frames=n, **overrides)
                     cfg.validate()
                     out.append(cfg)
     return out

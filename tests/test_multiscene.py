@@ -13,7 +13,8 @@ import torch
 from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_checkpoint, observation_tensor, train
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
-from mgvn.experiments import (FIG7_FRAMES, MARGIN, RESULTS_DIR, fig7_baseline_claims,
+from mgvn.experiments import (FIG7_BASELINE_FRAMES, FIG7_BASELINES, FIG7_FRAMES, MARGIN, RESULTS_DIR,
+                              fig7_baseline_claims,
                               fig7_claims, fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, load_results,
                               plateau_frame, run_name, size_fig7_baseline_frames, size_fig7_frames)
 from mgvn.invdm import invdm_batch
@@ -335,6 +336,26 @@ def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
 
 def test_the_fig7_frames_are_what_the_rule_gives_for_the_stored_pilot():
     assert size_fig7_frames(load_results(RESULTS_DIR / "pilot-fig7"))["frames"] == FIG7_FRAMES
+
+
+def test_the_baseline_frames_are_what_the_rule_gives_for_the_stored_benchmark():
+    bench = json.loads((RESULTS_DIR.parent / "benchmarks" / "results" / "learners.json").read_text())
+    fps = {m: bench["summary"][m]["fps_mean"] for m in FIG7_BASELINES}
+    size = size_fig7_baseline_frames(FIG7_FRAMES[4], fps)
+    assert size["cut"] and size["hours"] <= 10.0
+    assert size["frames"] == {m: FIG7_BASELINE_FRAMES.get(m, FIG7_FRAMES[4]) for m in FIG7_BASELINES}
+
+
+def test_the_default_grid_gives_the_cut_baselines_their_frames_and_explicit_frames_hold_for_all():
+    grid = fig7_grid(seeds=[0], goal_counts=[2], scaling=[1, 4], models=["single-branch"],
+                     methods=["a3c", "dqn", "dqn+her", "tdvn"])
+    frames = {(c.method if hasattr(c, "method") else "tdvn", len(c.scenes)): c.total_frames for c in grid}
+    assert frames[("a3c", 4)] == frames[("tdvn", 4)] == FIG7_FRAMES[4]
+    assert frames[("dqn", 4)] == FIG7_BASELINE_FRAMES["dqn"] and frames[("dqn+her", 4)] == FIG7_BASELINE_FRAMES["dqn+her"]
+    assert frames[("dqn", 1)] == FIG7_FRAMES[1]  # the cut is the four-scene runs' only
+    explicit = fig7_grid({4: 50_000}, seeds=[0], goal_counts=[2], scaling=[], models=["single-branch"],
+                         methods=["a3c", "dqn"])
+    assert [c.total_frames for c in explicit] == [50_000, 50_000]
 
 
 def test_the_baselines_train_the_proposed_models_frames_unless_dqn_must_be_cut_to_fit():
