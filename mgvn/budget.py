@@ -2,9 +2,10 @@
 
 Every chapter reads its sizes from :func:`current` and prints them at its top:
 
-- ``smoke``: every chapter in under a minute (CI builds the book at this budget);
-- ``book``: the default; the whole book in well under an hour on a 2-core laptop;
-- ``full``: the sizes the stored results in ``results/`` were produced with.
+- ``smoke``: about a minute per chapter, a few minutes for the book (CI builds the book at this budget);
+- ``book``: the default; live runs big enough to show the paper's effects, from under a minute to
+  about half an hour per chapter on a 2-core laptop (the README's table has the measured times);
+- ``full``: five times ``book``'s training frames per live run; not timed.
 
 ``$MGVN_BUDGET`` wins. Without it, the budget is the one saved in the file
 :func:`config_path` (``python -m mgvn budget NAME`` writes it), which a kernel
