@@ -731,12 +731,14 @@ def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[
 
     Scores are :func:`fig7_method_scores` ``metric`` (the whole run by default: speed and reward),
     each pair over the frames both of its methods' runs have. A pair counts once both of its
-    methods have runs; a win is a gap over :data:`MARGIN` of the oracle.
+    methods have runs; a win is a gap over :data:`MARGIN` of the oracle. While some pairs lack
+    runs, the verdict says so: ``"holds so far (2 of 20 pairs measured)"``.
     """
-    def verdict(w, n):
+    def verdict(w, n, total):
         if n == 0:
             return "not measured"
-        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
+        v = "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
+        return v if n == total else f"{v} so far ({n} of {total} pairs measured)"
 
     pairs = {"C7a": [(p, b) for p in FIG7_PROPOSED for b in FIG7_BASELINES],
              "C7b": [("tdvn", "icm")] + [("icm", b) for b in ("dqn+her", "dqn", "a3c")]}
@@ -759,7 +761,7 @@ def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[
                      "measured": (f"{w}/{n} pairs" + (f" ({n} of {len(pp) * len(FIG7_GOALS)} measured)"
                                                       if n < len(pp) * len(FIG7_GOALS) else "")
                                   + "; " + "; ".join(notes)) if n else "needs the baselines' runs",
-                     "verdict": verdict(w, n), "wins": w, "cells": n})
+                     "verdict": verdict(w, n, len(pp) * len(FIG7_GOALS)), "wins": w, "cells": n})
     return rows
 
 

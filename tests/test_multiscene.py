@@ -399,6 +399,10 @@ def test_c7_is_judged_pair_by_pair_over_the_frames_both_methods_have():
     # 2 goals: 4 of 4; 4 goals: TdVN ties ICM, ICM is behind DQN
     assert (rows["C7b"]["wins"], rows["C7b"]["cells"]) == (6, 8) and "4g: tdvn 40 vs icm 42 (tie)" in rows["C7b"]["measured"]
     assert all(r["verdict"] == "not measured" for r in fig7_baseline_claims(results[:1]))
+    first = {r["claim"]: r for r in fig7_baseline_claims(results[:3])}  # 2 goals: both models and TdVN only
+    assert (first["C7a"]["wins"], first["C7a"]["cells"]) == (1, 2)  # single-branch beats TdVN, multibranch ties
+    assert first["C7a"]["verdict"] == "partly (1/2) so far (2 of 20 pairs measured)"
+    assert first["C7b"]["verdict"] == "not measured"
     curves = fig7_method_curves(results, 2, smooth=1)
     assert curves["dqn"][1].shape == (1, 6) and curves["a3c"][1].shape == (2, 10)  # each method to its own shortest run
 
