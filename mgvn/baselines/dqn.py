@@ -33,7 +33,7 @@ loss                          MSE          CleanRL ``F.mse_loss(td_target, old_v
 ``her_strategy``              future       Andrychowicz et al. 2017
 ``her_goals``                 candidates   ours: only goal-candidate views serve as goals (:mod:`.her`)
 evaluation epsilon            0.05         CleanRL's ``evaluate`` (the "sampling" policy of a result file)
-``max_episode_steps``         5,000        the environment's cap, as A3C (a truncation bootstraps, see 4.)
+``max_episode_steps``         5,000        the environment's cap, as A3C (an episode cut by it bootstraps)
 ============================  ===========  ===================================================================
 
 Implementation details, each marked in the code:
