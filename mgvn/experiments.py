@@ -384,8 +384,8 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
     point of the scaling study: with one scene the multibranch network has one branch, the
     single-branch network, so it is the single-branch run (the analysis uses it for both).
     ``frames`` maps the number of scenes to training frames per run (default
-    :data:`FIG7_FRAMES`, sized by the pilot, with :data:`FIG7_BASELINE_FRAMES` for the runs of those
-    baselines in all of ``scenes``: the stored grid); ``overrides`` set any other
+    :data:`FIG7_FRAMES`, sized by the pilot, with :data:`FIG7_BASELINE_FRAMES` for those baselines'
+    runs in the four scenes of :data:`FIG7_SCENES`: the stored grid); ``overrides`` set any other
     :class:`A3CConfig` field for every run.
 
     ``methods`` (of :data:`FIG7_METHODS`) adds baselines: an A3C method (``a3c``, ``icm``) is an
@@ -429,7 +429,7 @@ def fig7_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
                     if key in seen:
                         continue
                     seen.add(key)
-                    n = int(cut[method] if method in cut and len(sc) == len(scenes) else frames[len(sc)])
+                    n = int(cut[method] if method in cut and sc == tuple(FIG7_SCENES) else frames[len(sc)])
                     if method == "tdvn":
                         cfg = TdVNConfig(scenes=sc, num_goals=k, seed=seed, total_frames=n, **tdvn_overrides)
                     elif method in FIG7_DQN_METHODS:

@@ -13,7 +13,7 @@ import torch
 from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_checkpoint, observation_tensor, train
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
-from mgvn.experiments import (FIG7_BASELINE_FRAMES, FIG7_BASELINES, FIG7_FRAMES, MARGIN, RESULTS_DIR,
+from mgvn.experiments import (FIG7_BASELINE_FRAMES, FIG7_BASELINES, FIG7_FRAMES, FIG7_SCENES, MARGIN, RESULTS_DIR,
                               fig7_baseline_claims,
                               fig7_claims, fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, load_results,
                               plateau_frame, run_name, size_fig7_baseline_frames, size_fig7_frames)
@@ -356,6 +356,9 @@ def test_the_default_grid_gives_the_cut_baselines_their_frames_and_explicit_fram
     explicit = fig7_grid({4: 50_000}, seeds=[0], goal_counts=[2], scaling=[], models=["single-branch"],
                          methods=["a3c", "dqn"])
     assert [c.total_frames for c in explicit] == [50_000, 50_000]
+    two_scenes = fig7_grid(seeds=[0], goal_counts=[2], scaling=[], models=["single-branch"], methods=["dqn"],
+                           scenes=FIG7_SCENES[:2])
+    assert [c.total_frames for c in two_scenes] == [FIG7_FRAMES[2]]  # the cut is the stored four-scene grid's
 
 
 def test_the_baselines_train_the_proposed_models_frames_unless_dqn_must_be_cut_to_fit():
