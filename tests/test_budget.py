@@ -51,7 +51,7 @@ def test_budgets_grow():
         assert getattr(s, field) < getattr(b, field) < getattr(f, field), field
     assert s.minutes_per_chapter <= 1 < b.minutes_per_chapter  # smoke: every chapter in about a minute
     assert f.minutes_per_chapter is None and "not timed" in f.describe()  # full was never timed: no number
-    assert "up to about 28 min per chapter" in b.describe()
+    assert "up to about 34 min per chapter" in b.describe()
     with pytest.raises(AttributeError):
         s.seeds = 5  # frozen
 
