@@ -11,7 +11,11 @@ least 12,000) to the end. Run it with nothing else on the cores.
 
     python benchmarks/bench_learners.py [--frames 20000] [--repeats 2] [--methods ...]
 
-Writes ``benchmarks/results/learners.json``.
+Writes ``benchmarks/results/learners.json``. ``dqn (default Adam)`` is DQN with torch's
+per-tensor Adam instead of the fused one it trains with (``mgvn.baselines.dqn.ADAM_FUSED``),
+the reference for what that choice saves:
+
+    python benchmarks/bench_learners.py --methods dqn "dqn (default Adam)" --out benchmarks/results/dqn-adam.json
 """
 
 from __future__ import annotations
@@ -36,7 +40,9 @@ LEARNERS = (("invdm+mgcl single-branch", "invdm+mgcl", "single-branch"),
             ("icm", "icm", "single-branch"),
             ("dqn", "dqn", "single-branch"),
             ("dqn+her", "dqn+her", "single-branch"),
-            ("tdvn", "tdvn", "single-branch"))
+            ("tdvn", "tdvn", "single-branch"),
+            ("dqn (default Adam)", "dqn", "single-branch"))
+DEFAULT_ADAM = "dqn (default Adam)"  # the one learner not in the default list: a reference, not a Fig. 7 method
 DQN_MIN_FRAMES = 12_000  # past DQN's learning_starts (10,000), so its gradient steps are measured
 
 # Runs in a fresh process; prints one JSON line.
@@ -44,7 +50,9 @@ _TRAIN_FPS = textwrap.dedent("""
     import dataclasses, json, sys, time
     from mgvn.experiments import fig7_grid
     from mgvn.runner import learner_for
+    import mgvn.baselines.dqn
     method, model, frames = sys.argv[1], sys.argv[2], int(sys.argv[3])
+    mgvn.baselines.dqn.ADAM_FUSED = sys.argv[4] == "fused"
     cfg = fig7_grid(frames={4: frames}, seeds=(0,), goal_counts=(4,), scaling=(), models=(model,),
                     methods=(method,))[0]
     cfg = dataclasses.replace(cfg, checkpoint_every=10**9)
@@ -60,8 +68,8 @@ _TRAIN_FPS = textwrap.dedent("""
 """)
 
 
-def _run(method: str, model: str, frames: int) -> dict:
-    out = subprocess.run([sys.executable, "-c", _TRAIN_FPS, method, model, str(frames)], cwd=ROOT,
+def _run(method: str, model: str, frames: int, adam: str = "fused") -> dict:
+    out = subprocess.run([sys.executable, "-c", _TRAIN_FPS, method, model, str(frames), adam], cwd=ROOT,
                          capture_output=True, text=True, check=False,
                          env={**os.environ, "PYTHONPATH": str(ROOT), "MGVN_PROGRESS": "0"})
     if out.returncode != 0:
@@ -73,7 +81,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=20_000, help="training frames per measurement")
     ap.add_argument("--repeats", type=int, default=2, help="rounds over the learners (their mean is reported)")
-    ap.add_argument("--methods", nargs="+", default=[label for label, _, _ in LEARNERS],
+    ap.add_argument("--methods", nargs="+", default=[label for label, _, _ in LEARNERS if label != DEFAULT_ADAM],
                     choices=[label for label, _, _ in LEARNERS])
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "learners.json"))
     a = ap.parse_args(argv)
@@ -82,7 +90,7 @@ def main(argv=None) -> int:
     for r in range(a.repeats):
         for label, method, model in chosen:
             frames = max(a.frames, DQN_MIN_FRAMES) if method.startswith("dqn") else a.frames
-            res = _run(method, model, frames)
+            res = _run(method, model, frames, "default" if label == DEFAULT_ADAM else "fused")
             runs[label].append(res)
             print(f"round {r + 1}: {label:26s} {res['fps']:7.0f} frames/s ({res['frames']:,} frames, "
                   f"{res['seconds']:.1f} s)", flush=True)
@@ -93,6 +101,8 @@ def main(argv=None) -> int:
     for label, s in summary.items():
         ratio = f"{s['fps_mean'] / base:6.2f}x" if base else "   n/a"
         print(f"{label:26s} {s['fps_mean']:9.0f}   {ratio}")
+    if "dqn" in summary and DEFAULT_ADAM in summary:
+        print(f"\ndqn, fused Adam over default Adam: {summary['dqn']['fps_mean'] / summary[DEFAULT_ADAM]['fps_mean']:.2f}x")
     payload = {"benchmark": "learners", "frames": a.frames, "repeats": a.repeats, "summary": summary, "runs": runs,
                "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": sys.version.split()[0],
                "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,

@@ -58,6 +58,10 @@ Implementation details, each marked in the code:
 8. With a hard target update (``tau=1``) the target network is fixed between copies, so
    its encoder runs once per copy over every view of the table, and a batch's target
    values read those features (exact; the table is at most a few thousand views).
+9. Adam is torch's fused implementation (``ADAM_FUSED``): the same update as the default
+   one in a single pass over each parameter, about a millisecond less per gradient step on
+   this network (``benchmarks/bench_dqn_adam.py``); its results agree with the default's
+   to float rounding, not bit for bit.
 """
 
 from __future__ import annotations
@@ -85,6 +89,7 @@ from .her import HER_GOALS, HER_STRATEGIES, her_relabel
 METHODS = ("dqn", "dqn+her")
 HER_ONLY_FIELDS = ("her_k", "her_strategy", "her_goals")  # DQNConfig fields that change nothing without HER
 EVAL_EPSILON = 0.05  # CleanRL's evaluation epsilon: the "sampling" policy of a result file
+ADAM_FUSED = True  # detail 9: speed only; False is torch's default (per-tensor) Adam
 
 
 @dataclasses.dataclass(frozen=True)
@@ -356,7 +361,7 @@ def train(cfg: DQNConfig, checkpoint: str | Path | None = None, progress: bool =
     transitions = np.ascontiguousarray(scene.transitions, dtype=np.int64)  # (N, 3)
     q_network = GoalQNetwork()
     target_network = copy.deepcopy(q_network)
-    optimizer = torch.optim.Adam(q_network.parameters(), lr=cfg.lr)
+    optimizer = torch.optim.Adam(q_network.parameters(), lr=cfg.lr, fused=ADAM_FUSED or None)  # detail 9
     rb = ReplayBuffer(cfg.buffer_size)
     B = cfg.num_envs
     her_goal_set = candidates if cfg.her_goals == "candidates" else None
