@@ -157,6 +157,20 @@ def test_a_resumed_run_equals_an_uninterrupted_one(room, tmp_path):
             train(dataclasses.replace(cfg, lr=1e-3), checkpoint=ckpt, scene=room, progress=False)
 
 
+def test_fused_adam_trains_what_the_default_adam_trains_to_float_rounding(room, monkeypatch):
+    import mgvn.baselines.dqn as dqn
+
+    runs = {}
+    for fused in (True, False):
+        monkeypatch.setattr(dqn, "ADAM_FUSED", fused)
+        runs[fused] = train(SMALL, scene=room, progress=False)
+    fused, default = runs[True], runs[False]
+    assert fused.stats["updates"] == default.stats["updates"] == (400 - 200) // 4
+    assert fused.curve.tolist() == default.curve.tolist()
+    for a, b in zip(fused.net.parameters(), default.net.parameters()):
+        assert torch.allclose(a, b, rtol=0, atol=1e-6)
+
+
 def test_the_runner_trains_and_evaluates_a_dqn_run(tmp_path):
     from mgvn.runner import run_grid
 
