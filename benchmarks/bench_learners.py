@@ -6,12 +6,18 @@ and A3C and ICM with 2 asynchronous workers of 8 environments, DQN and DQN+HER w
 environment per scene, TdVN with one synchronous learner of 16 environments. Each
 measurement is a fresh process; the learners take turns, ``--repeats`` rounds, so that drift
 on the machine hits all alike. Frames per second are counted from the first 10% of the
-frames (start-up, warm-up; DQN's learning starts at 10,000 frames, so its frames are at
-least 12,000) to the end. Run it with nothing else on the cores.
+frames (start-up, warm-up) to the end; for DQN and DQN+HER from their first gradient step
+(frame 10,000, ``learning_starts``), since acting alone before it runs several times
+faster, and they train at least 20,000 frames. Run it with nothing else on the cores.
+(The stored ``learners.json``, measured at commit ``89f6594``, counted DQN from frame
+2,000 of 20,000, so 8,000 of its 18,000 measured frames had no gradient step: its DQN
+and DQN+HER speeds are too high. It stays as it is, since the Fig. 7 grid's frames were
+sized from it: ``mgvn.experiments.FIG7_BASELINE_FRAMES``.)
 
     python benchmarks/bench_learners.py [--frames 20000] [--repeats 2] [--methods ...]
 
-Writes ``benchmarks/results/learners.json``. ``dqn (default Adam)`` is DQN with torch's
+Writes ``benchmarks/results/learners-latest.json`` (``--out``; ``learners.json`` is the
+sizing measurement above). ``dqn (default Adam)`` is DQN with torch's
 per-tensor Adam instead of the fused one it trains with (``mgvn.baselines.dqn.ADAM_FUSED``),
 the reference for what that choice saves:
 
@@ -43,7 +49,7 @@ LEARNERS = (("invdm+mgcl single-branch", "invdm+mgcl", "single-branch"),
             ("tdvn", "tdvn", "single-branch"),
             ("dqn (default Adam)", "dqn", "single-branch"))
 DEFAULT_ADAM = "dqn (default Adam)"  # the one learner not in the default list: a reference, not a Fig. 7 method
-DQN_MIN_FRAMES = 12_000  # past DQN's learning_starts (10,000), so its gradient steps are measured
+DQN_MIN_FRAMES = 20_000  # DQN's learning starts at 10,000 frames: 10,000 frames with gradient steps measured
 
 # Runs in a fresh process; prints one JSON line.
 _TRAIN_FPS = textwrap.dedent("""
@@ -60,7 +66,8 @@ _TRAIN_FPS = textwrap.dedent("""
     spec = learner_for(cfg)
     t0 = time.perf_counter()
     spec.train(cfg, progress=False, callback=lambda f, s, net: marks.append((time.perf_counter(), f)))
-    start = next(m for m in marks if m[1] >= frames // 10)
+    # DQN: from its first gradient step on (before it, acting alone runs several times faster)
+    start = next(m for m in marks if m[1] >= max(frames // 10, getattr(cfg, "learning_starts", 0)))
     end = marks[-1]
     print(json.dumps({"learner": spec.name, "fps": (end[1] - start[1]) / (end[0] - start[0]),
                       "frames": end[1] - start[1], "seconds": end[0] - start[0],
@@ -83,7 +90,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=2, help="rounds over the learners (their mean is reported)")
     ap.add_argument("--methods", nargs="+", default=[label for label, _, _ in LEARNERS if label != DEFAULT_ADAM],
                     choices=[label for label, _, _ in LEARNERS])
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "learners.json"))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "learners-latest.json"))
     a = ap.parse_args(argv)
     chosen = [x for x in LEARNERS if x[0] in a.methods]
     runs: dict[str, list[dict]] = {label: [] for label, _, _ in chosen}
