@@ -59,10 +59,10 @@ Implementation details, each marked in the code:
    its encoder runs once per copy over every view of the table, and a batch's target
    values read those features (exact; the table is at most a few thousand views).
 9. Adam is torch's fused implementation (``ADAM_FUSED``): the same update as the default
-   one in a single pass over each parameter. At the Fig. 7 grid's settings it trains 1.14x
-   the frames per second of torch's default Adam (``benchmarks/results/dqn-adam.json``,
-   measured side by side by ``benchmarks/bench_learners.py``); its parameters agree with
-   the default's to float rounding, not bit for bit.
+   one in a single pass over each parameter, and faster at the Fig. 7 grid's settings
+   (``benchmarks/results/dqn-adam.json``, both measured side by side by
+   ``benchmarks/bench_learners.py``); its parameters agree with the default's to float
+   rounding, not bit for bit.
 """
 
 from __future__ import annotations
