@@ -364,6 +364,8 @@ FIG7_FRAMES = {1: 200_000, 2: 400_000, 3: 700_000, 4: 900_000}
 # The baselines' four-scene runs that the rule of size_fig7_baseline_frames cut: at the speeds of
 # benchmarks/results/learners.json the 30 baseline runs at FIG7_FRAMES[4] would take 11.5 hours, so DQN
 # and DQN+HER train 700,000 frames (9.7 hours in all); the other baselines train FIG7_FRAMES.
+# (That file's DQN speeds are too high: it timed 8,000 frames before DQN's first gradient step, see
+# benchmarks/bench_learners.py; the frames stand, as the grid's runs were stored at them.)
 # tests/test_multiscene.py checks that these are what the rule gives for the stored benchmark.
 FIG7_BASELINE_FRAMES = {"dqn": 700_000, "dqn+her": 700_000}
 
