@@ -777,12 +777,55 @@ def _gen():
 
 FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
 FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
+FIG8_BUDGET_HOURS = 10.0  # the generalisation grid's compute aim on this machine (training, one run at a time)
 # Training frames per run, the same for every number of rooms as in the paper ("the same 20M steps",
-# Sec. V-D); sized by the pilot in results/pilot-fig8/ to fit the 60-run grid in about 10 hours here.
-FIG8_FRAMES = {k: 750_000 for k in FIG8_ROOM_COUNTS}
+# Sec. V-D). The pilot (results/pilot-fig8/) measured two of the five models and gave 750,000; the
+# grid's first cell, run at 750,000 (results/fig8-750k/), measured all five, slower than the pilot had
+# assumed, and the same rule on those speeds (size_fig8_frames) gives this.
+FIG8_FRAMES = {k: 500_000 for k in FIG8_ROOM_COUNTS}
 FIG8_FRAMES_ARE_PLACEHOLDERS = False
 FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
 NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
+
+
+def size_fig8_frames(runs: Sequence[dict], budget_hours: float = FIG8_BUDGET_HOURS, seeds: int = 3,
+                     step: int = 250_000, tolerance: float = 0.05) -> dict:
+    """The rule that turns measured speeds into Fig. 8's training frames per run.
+
+    ``runs``: stored Fig. 8 runs, at least one of each model of :data:`FIG8_METHODS`; a model's
+    speed is its runs' frames over their training wall time (``train_wall_time_s``, the held-out
+    tests left out). Every number of rooms trains the same ``F`` frames (Sec. V-D), so the grid
+    (:data:`FIG8_METHODS` x :data:`FIG8_ROOM_COUNTS` x ``seeds``, one run at a time) costs
+    ``seeds * len(FIG8_ROOM_COUNTS) * F * ms_per_frame``, ``ms_per_frame`` being the five models'
+    milliseconds per frame summed. ``F`` is the largest multiple of ``step`` whose cost fits in
+    about ``budget_hours``: at most ``(1 + tolerance) * budget_hours`` (the pilot's 750,000 was
+    accepted at 10.3 of 10 hours).
+
+    Returns ``fps`` (model -> frames per second), ``ms_per_frame``, ``frames`` (number of rooms ->
+    ``F``) and ``hours`` (the grid's estimated training time at ``F``).
+    """
+    frames_s: dict[str, float] = {}
+    wall_s: dict[str, float] = {}
+    for r in runs:
+        m = r["config"].get("method")
+        if m in FIG8_METHODS and r.get("train_wall_time_s"):
+            frames_s[m] = frames_s.get(m, 0.0) + float(r["frames"])
+            wall_s[m] = wall_s.get(m, 0.0) + float(r["train_wall_time_s"])
+    missing = [m for m in FIG8_METHODS if m not in frames_s]
+    if missing:
+        raise ValueError(f"the speeds need a stored run of every Fig. 8 model; none of {', '.join(missing)}")
+    fps = {m: frames_s[m] / wall_s[m] for m in FIG8_METHODS}
+    ms_per_frame = sum(1000.0 / v for v in fps.values())
+    runs_per_model = seeds * len(FIG8_ROOM_COUNTS)
+
+    def hours(f: int) -> float:
+        return runs_per_model * f * ms_per_frame / 1000.0 / 3600.0
+
+    f = int(budget_hours * (1 + tolerance) * 3600.0 * 1000.0 / (runs_per_model * ms_per_frame)) // step * step
+    if f < step:
+        raise ValueError(f"not even {step:,} frames per run fit in {budget_hours} hours "
+                         f"({hours(step):.1f} hours at {ms_per_frame:.2f} ms per frame)")
+    return {"fps": fps, "ms_per_frame": ms_per_frame, "frames": {k: f for k in FIG8_ROOM_COUNTS}, "hours": hours(f)}
 
 
 def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),

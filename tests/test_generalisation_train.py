@@ -241,3 +241,40 @@ def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
     assert claims["C8b"]["verdict"] == "holds"  # loop beats a3c by > 5 points at 4 and 8 rooms
     assert claims["C8c"]["verdict"] == "not measured"
     assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)
+
+
+# ------------------------------------------------------------------ sizing the grid
+
+def _speed_run(method, frames, wall_s):
+    return {"config": {"method": method, "rooms": 4}, "frames": frames, "train_wall_time_s": wall_s}
+
+
+def test_fig8_frames_rule_by_hand():
+    from mgvn.experiments import FIG8_METHODS, FIG8_ROOM_COUNTS, size_fig8_frames
+
+    # every model at 1,000 frames/s: 5 ms per frame; 3 seeds x 4 room counts = 12 runs per model;
+    # 10 h within 5% is 37,800 s, so F <= 37,800 s / (12 x 5 ms) = 630,000 -> 500,000, costing 8.33 h
+    runs = [_speed_run(m, 100_000, 100.0) for m in FIG8_METHODS[1:]]
+    runs += [_speed_run("gen-a3c", 100_000, 50.0), _speed_run("gen-a3c", 100_000, 150.0)]  # 2000 and 667 -> 1000
+    size = size_fig8_frames(runs)
+    assert size["fps"]["gen-a3c"] == pytest.approx(1000.0)  # frames over wall time, not the mean of the speeds
+    assert size["ms_per_frame"] == pytest.approx(5.0)
+    assert size["frames"] == {k: 500_000 for k in FIG8_ROOM_COUNTS}
+    assert size["hours"] == pytest.approx(12 * 500_000 * 5e-3 / 3600)
+    # at 4.12 ms per frame, 750,000 frames cost 10.3 h: "about 10 hours" (within 5%) accepts it ...
+    runs = [_speed_run(m, 100_000, 82.4) for m in FIG8_METHODS]
+    assert size_fig8_frames(runs)["frames"][4] == 750_000
+    # ... and at 4.5 ms (11.25 h) it does not
+    assert size_fig8_frames([_speed_run(m, 100_000, 90.0) for m in FIG8_METHODS])["frames"][4] == 500_000
+    with pytest.raises(ValueError, match="gen-a3c\\+mapper"):
+        size_fig8_frames([r for r in runs if r["config"]["method"] != "gen-a3c+mapper"])
+    with pytest.raises(ValueError, match="not even 250,000"):
+        size_fig8_frames(runs, budget_hours=1.0)
+
+
+def test_the_fig8_frames_are_what_the_rule_gives_for_the_stored_first_cell():
+    from mgvn.experiments import FIG8_FRAMES, RESULTS_DIR, load_results, size_fig8_frames
+
+    first_cell = load_results(RESULTS_DIR / "fig8-750k")
+    assert {(r["config"]["rooms"], r["config"]["seed"], r["frames"]) for r in first_cell} == {(4, 0, 750_000)}
+    assert size_fig8_frames(first_cell)["frames"] == FIG8_FRAMES
