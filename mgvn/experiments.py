@@ -788,6 +788,14 @@ FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (t
 NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
 
 
+def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
+    """Training hours of the Fig. 8 grid at ``frames`` per run, one run at a time.
+
+    ``ms_per_frame``: the five models' milliseconds per frame summed (:func:`size_fig8_frames`).
+    """
+    return seeds * len(FIG8_ROOM_COUNTS) * frames * ms_per_frame / 1000.0 / 3600.0
+
+
 def size_fig8_frames(runs: Sequence[dict], budget_hours: float = FIG8_BUDGET_HOURS, seeds: int = 3,
                      step: int = 250_000, tolerance: float = 0.05) -> dict:
     """The rule that turns measured speeds into Fig. 8's training frames per run.
@@ -816,16 +824,12 @@ def size_fig8_frames(runs: Sequence[dict], budget_hours: float = FIG8_BUDGET_HOU
         raise ValueError(f"the speeds need a stored run of every Fig. 8 model; none of {', '.join(missing)}")
     fps = {m: frames_s[m] / wall_s[m] for m in FIG8_METHODS}
     ms_per_frame = sum(1000.0 / v for v in fps.values())
-    runs_per_model = seeds * len(FIG8_ROOM_COUNTS)
-
-    def hours(f: int) -> float:
-        return runs_per_model * f * ms_per_frame / 1000.0 / 3600.0
-
-    f = int(budget_hours * (1 + tolerance) * 3600.0 * 1000.0 / (runs_per_model * ms_per_frame)) // step * step
+    f = int((1 + tolerance) * budget_hours / fig8_grid_hours(1, ms_per_frame, seeds)) // step * step
     if f < step:
         raise ValueError(f"not even {step:,} frames per run fit in {budget_hours} hours "
-                         f"({hours(step):.1f} hours at {ms_per_frame:.2f} ms per frame)")
-    return {"fps": fps, "ms_per_frame": ms_per_frame, "frames": {k: f for k in FIG8_ROOM_COUNTS}, "hours": hours(f)}
+                         f"({fig8_grid_hours(step, ms_per_frame, seeds):.1f} hours at {ms_per_frame:.2f} ms per frame)")
+    return {"fps": fps, "ms_per_frame": ms_per_frame, "frames": {k: f for k in FIG8_ROOM_COUNTS},
+            "hours": fig8_grid_hours(f, ms_per_frame, seeds)}
 
 
 def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
