@@ -788,6 +788,18 @@ FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (t
 NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
 
 
+def _gap_within(gap: float) -> bool:
+    """``|gap| <= NEAR_RANDOM``, a gap of exactly the margin included even where floating point overshoots it
+    (``0.20 - 0.15`` is 0.05000000000000002)."""
+    return abs(gap) <= NEAR_RANDOM + 1e-9
+
+
+def _gap_beyond(gap: float) -> bool:
+    """``gap > NEAR_RANDOM``: more than the margin, a gap of exactly the margin excluded (see :func:`_gap_within`)."""
+    return gap > NEAR_RANDOM + 1e-9
+
+
+
 def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
     """Training hours of the Fig. 8 grid at ``frames`` per run, one run at a time.
 
@@ -900,7 +912,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
                 continue
             n += 1
             gap = s(k, m) - cells[(k, m)]["random"]
-            w += abs(gap) <= NEAR_RANDOM
+            w += _gap_within(gap)
             notes.append(f"{k} rooms {m[4:]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
     rows.append({"claim": "C8a", "text": f"A3C and A3C+InvDM stay near random (within {NEAR_RANDOM * 100:.0f} points)",
                  "measured": "; ".join(notes) or "needs gen-a3c or gen-a3c+invdm runs", "verdict": verdict(w, n),
@@ -913,7 +925,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
                 continue
             n += 1
             gap = s(k, m) - s(k, "gen-a3c")
-            w += gap > NEAR_RANDOM
+            w += _gap_beyond(gap)
             notes.append(f"{k} rooms: {s(k, m):.1%} vs {s(k, 'gen-a3c'):.1%}")
         rows.append({"claim": cid, "text": f"A3C+{m[8:].capitalize()} beats A3C at every room count (by more than "
                                          f"{NEAR_RANDOM * 100:.0f} points)",
@@ -928,7 +940,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
             continue
         n += 1
         runner_up = max(others, key=others.get)
-        w += best - others[runner_up] > NEAR_RANDOM
+        w += _gap_beyond(best - others[runner_up])
         notes.append(f"{k} rooms: {best:.1%} vs {runner_up[4:]} {others[runner_up]:.1%}")
     rows.append({"claim": "C8d", "text": "A3C+Loop+Mapper is best at every room count (by more than "
                                        f"{NEAR_RANDOM * 100:.0f} points)",

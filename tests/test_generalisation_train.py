@@ -243,6 +243,25 @@ def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
     assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)
 
 
+
+def test_fig8_claims_judge_a_gap_of_exactly_the_margin_the_same_whatever_the_rounding():
+    from mgvn.experiments import fig8_claims
+
+    def result(method, sampling, random):
+        return {"config": {"rooms": 4, "method": method}, "seed": 0,
+                "held_out_eval": {"sampling": {"success_rate": sampling}, "random": {"success_rate": random},
+                                  "oracle": {"success_rate": 1.0}}}
+
+    assert 0.20 - 0.15 > 0.05 and 0.30 - 0.25 < 0.05  # floating point overshoots one and undershoots the other
+    for low, high in ((0.15, 0.20), (0.25, 0.30)):
+        near = {c["claim"]: c for c in fig8_claims([result("gen-a3c", high, low), result("gen-a3c+invdm", low, low)])}
+        assert near["C8a"]["verdict"] == "holds"  # 5 points above random is still near random
+        beats = {c["claim"]: c for c in fig8_claims([result("gen-a3c", low, low), result("gen-a3c+loop", high, low),
+                                                     result("gen-a3c+loop+mapper", high + 0.05, low)])}
+        assert beats["C8b"]["verdict"] == "fails"  # 5 points over A3C is not more than the margin
+        assert beats["C8d"]["verdict"] == "fails"  # nor 5 points over the runner-up
+
+
 # ------------------------------------------------------------------ sizing the grid
 
 def _speed_run(method, frames, wall_s):
