@@ -799,7 +799,6 @@ def _gap_beyond(gap: float) -> bool:
     return gap > NEAR_RANDOM + 1e-9
 
 
-
 def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
     """Training hours of the Fig. 8 grid at ``frames`` per run, one run at a time.
 

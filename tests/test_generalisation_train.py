@@ -243,7 +243,6 @@ def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
     assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)
 
 
-
 def test_fig8_claims_judge_a_gap_of_exactly_the_margin_the_same_whatever_the_rounding():
     from mgvn.experiments import fig8_claims
 
