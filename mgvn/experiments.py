@@ -777,6 +777,7 @@ def _gen():
 
 FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
 FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
+FIG8_LABELS = dict(zip(FIG8_METHODS, ("A3C", "A3C+InvDM", "A3C+Loop", "A3C+Mapper", "A3C+Loop+Mapper")))  # as Fig. 8 names them
 FIG8_BUDGET_HOURS = 10.0  # the generalisation grid's compute aim on this machine (training, one run at a time)
 # Training frames per run, the same for every number of rooms as in the paper ("the same 20M steps",
 # Sec. V-D). The pilot (results/pilot-fig8/) measured two of the five models and gave 750,000; the
@@ -912,7 +913,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
             n += 1
             gap = s(k, m) - cells[(k, m)]["random"]
             w += _gap_within(gap)
-            notes.append(f"{k} rooms {m[4:]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
+            notes.append(f"{k} rooms {FIG8_LABELS[m]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
     rows.append({"claim": "C8a", "text": f"A3C and A3C+InvDM stay near random (within {NEAR_RANDOM * 100:.0f} points)",
                  "measured": "; ".join(notes) or "needs gen-a3c or gen-a3c+invdm runs", "verdict": verdict(w, n),
                  "wins": w, "cells": n})
@@ -926,7 +927,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
             gap = s(k, m) - s(k, "gen-a3c")
             w += _gap_beyond(gap)
             notes.append(f"{k} rooms: {s(k, m):.1%} vs {s(k, 'gen-a3c'):.1%}")
-        rows.append({"claim": cid, "text": f"A3C+{m[8:].capitalize()} beats A3C at every room count (by more than "
+        rows.append({"claim": cid, "text": f"{FIG8_LABELS[m]} beats A3C at every room count (by more than "
                                          f"{NEAR_RANDOM * 100:.0f} points)",
                      "measured": "; ".join(notes) or f"needs {m} and gen-a3c runs", "verdict": verdict(w, n),
                      "wins": w, "cells": n})
@@ -940,7 +941,7 @@ def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict
         n += 1
         runner_up = max(others, key=others.get)
         w += _gap_beyond(best - others[runner_up])
-        notes.append(f"{k} rooms: {best:.1%} vs {runner_up[4:]} {others[runner_up]:.1%}")
+        notes.append(f"{k} rooms: {best:.1%} vs {FIG8_LABELS[runner_up]} {others[runner_up]:.1%}")
     rows.append({"claim": "C8d", "text": "A3C+Loop+Mapper is best at every room count (by more than "
                                        f"{NEAR_RANDOM * 100:.0f} points)",
                  "measured": "; ".join(notes) or "needs gen-a3c+loop+mapper and another model", "verdict": verdict(w, n),

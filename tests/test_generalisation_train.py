@@ -241,6 +241,10 @@ def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
     assert claims["C8b"]["verdict"] == "holds"  # loop beats a3c by > 5 points at 4 and 8 rooms
     assert claims["C8c"]["verdict"] == "not measured"
     assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)
+    # the texts name the models as Fig. 8 does, the runner-up included
+    assert claims["C8b"]["text"].startswith("A3C+Loop beats A3C")
+    assert "4 rooms A3C: 15.0% (random 13.0%)" in claims["C8a"]["measured"]
+    assert "8 rooms: 34.0% vs A3C+Loop 45.0%" in claims["C8d"]["measured"]
 
 
 def test_fig8_claims_judge_a_gap_of_exactly_the_margin_the_same_whatever_the_rounding():
