@@ -1,4 +1,4 @@
-"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
+"""Command line: ``python -m mgvn {train,evaluate,fig6,fig7,fig8,claims,diagnose,scene,classroom,budget} ...`` (``--help`` on each).
 
 Every argument is checked before any work starts. An error is one line on
 stderr, ``mgvn: error: ...``, with exit status 2; ``--debug`` shows the
@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="python -m mgvn", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--debug", action="store_true", help="show the traceback of an error instead of one line")
     sub = ap.add_subparsers(dest="cmd", required=True,
-                            metavar="{train,evaluate,fig6,fig7,fig8,diagnose,scene,classroom,budget}")
+                            metavar="{train,evaluate,fig6,fig7,fig8,claims,diagnose,scene,classroom,budget}")
     t = sub.add_parser("train", parents=[debug], help="train one agent and write its result file (resumable)")
     _add_config_args(t)
     t.add_argument("--out", default="runs", help="directory for the result JSON and the checkpoint")
@@ -312,6 +312,16 @@ def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
 def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
     from .budget import BUDGETS
 
+    j = sub.add_parser("claims", parents=[debug],
+                       help="the paper's claims C1-C8 judged from stored results: intervals over seeds and verdicts")
+    j.add_argument("--results", default=None, metavar="DIR",
+                   help="the folder holding fig6/, fig7/ and fig8/ (default: the committed results/)")
+    j.add_argument("--metric", choices=("mean", "final"), default="mean",
+                   help="Fig. 6 and 7 score: the whole run (mean, default) or its last tenth (final)")
+    j.add_argument("--cells", action="store_true", help="one row per cell as well as per claim")
+    j.add_argument("--costs", action="store_true",
+                   help="the inconclusive cells, cheapest to decide first: seeds, runs and hours that would decide each")
+    j.add_argument("--json", action="store_true", help="every record as JSON")
     c = sub.add_parser("classroom", parents=[debug], help="student notebooks of the chapters; grading of submissions")
     csub = c.add_subparsers(dest="classroom_cmd", required=True, metavar="{release,grade}")
     r = csub.add_parser("release", parents=[debug],
@@ -484,6 +494,8 @@ def _run(a) -> int:
         _run_fig7(a)
     elif a.cmd == "fig8":
         _run_fig8(a)
+    elif a.cmd == "claims":
+        _run_claims(a)
     elif a.cmd == "diagnose":
         import time
 
@@ -631,6 +643,24 @@ def _run_fig8(a) -> None:
         _warn("the default --frames (mgvn.experiments.FIG8_FRAMES) are placeholders until a pilot sizes them")
     paths = run_grid(cfgs, a.out, executor, eval_frames=a.eval_frames, eval_episodes_per_goal=a.eval_episodes_per_goal)
     print(f"{len(paths)} results in {a.out}")
+
+
+def _run_claims(a) -> None:
+    from .claims import format_table, judge, resolution_costs, to_json
+
+    if a.results is not None and not Path(a.results).is_dir():
+        raise UsageError(f"--results {a.results}: no such folder")
+    records = judge(a.results, metric=a.metric)
+    if a.json:
+        print(to_json(records))
+        return
+    if a.costs:
+        rows = resolution_costs(records)
+        print("| claim | cell | seeds that would decide it | more runs | hours |\n|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {r['claim']} | {r['cell']} | {r['seeds_to_resolve']} | {r['extra_runs']} | {r['extra_hours']:.2f} |")
+        return
+    print(format_table(records, level="all" if a.cells else "claim"))
 
 
 def _one_line(e: BaseException) -> str:

@@ -1,5 +1,7 @@
 """The paper's figures as grids of runs, and their analysis (Fig. 6, Fig. 7, Fig. 8).
 
+The claims C1-C8 judged on these grids live in :mod:`mgvn.claims`.
+
 Each (configuration, seed) run writes its own JSON result file: the learning
 curve (episodes per 2000 frames against frames), the final evaluation of the
 trained policy, the goals, the configuration and its hash, and provenance (git
@@ -14,13 +16,14 @@ output folder.
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
 
 from .a3c import METHODS, A3CConfig
+from .claims import MARGIN
+from .runs import read_result
 from .runner import (LocalExecutor, RayExecutor, RunConflictError, _finite, _run_job,  # noqa: F401  (re-exported)
                      _write_json_atomic, evaluate_policy, evaluate_scenes, final_checkpoint_path, grid_status,
                      make_executor, provenance, read_events, run_grid, run_identity, run_name, run_one)
@@ -55,8 +58,9 @@ def fig6_grid(frames: dict[str, int], seeds: Iterable[int] = (0, 1, 2), scenes: 
 
 
 def load_results(out_dir: str | Path) -> list[dict]:
-    """Every result file under ``out_dir`` (not its checkpoints)."""
-    return [json.loads(p.read_text()) for p in sorted(Path(out_dir).glob("*.json"))]
+    """Every result file under ``out_dir`` (not its checkpoints); a damaged one raises
+    :class:`mgvn.claims.ResultFileError` naming it."""
+    return [read_result(p) for p in sorted(Path(out_dir).glob("*.json"))]
 
 
 def complete_curve(result: dict) -> np.ndarray:
@@ -196,118 +200,6 @@ def rerun_within_spread(stored: Sequence[dict], rerun: Sequence[dict]) -> list[d
                          "rerun_std": _std(new), "rerun_n": len(new),
                          "within": bool(min(old) <= np.mean(new) <= max(old))})
     return rows
-
-
-MARGIN = 0.05  # a difference smaller than this fraction of the oracle's score is a tie
-
-
-def _tag(gap: float, margin: float, behind: str = "worse") -> str:
-    """The note after a compared pair: nothing for a win, ``(tie)`` within ``margin``, else ``(behind)``."""
-    return "" if gap > margin else (" (tie)" if abs(gap) <= margin else f" ({behind})")
-
-
-def _compare(cells, scenes_goals, better: str, worse: str, metric: str) -> tuple[int, int, list[str]]:
-    """Cells where ``better`` beats ``worse`` by more than ``MARGIN`` of the oracle (ties do not count)."""
-    wins, n, notes = 0, 0, []
-    for s, k in scenes_goals:
-        a, b = cells.get((s, k, better)), cells.get((s, k, worse))
-        if a is None or b is None:
-            continue
-        n += 1
-        gap = a[metric][0] - b[metric][0]
-        margin = MARGIN * a["oracle"]
-        wins += gap > margin
-        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs {b[metric][0]:.0f}{_tag(gap, margin)}")
-    return wins, n, notes
-
-
-def counted_verdict(claim: dict) -> str:
-    """A claim row's verdict with the cells it rests on: ``"holds (8/8)"``; ``partly`` already has them."""
-    v = claim["verdict"]
-    return v if "(" in v or not claim.get("cells") else f"{v} ({claim['wins']}/{claim['cells']})"
-
-
-def fig6_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
-    """Claims C1-C5 (paper Sec. V-A, V-B) against the stored runs.
-
-    Each row: ``claim``, ``measured`` (the numbers compared, mean over seeds of
-    ``metric``), ``verdict`` (``holds``, ``partly (w/n)``, ``fails`` or ``not measured``),
-    ``wins`` and ``cells``: in how many of the cells measured the claim holds. A claim about
-    every cell holds only where it holds cell by cell; a difference within :data:`MARGIN` of
-    the oracle is a tie, which is not a win.
-    """
-    cells = cell_scores(results)
-    sg = sorted({(s, k) for s, k, _ in cells})
-
-    def verdict(w, n):
-        if n == 0:
-            return "not measured"
-        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
-
-    rows = []
-    for cid, text, better, worse in (("C1", "A3C+InvDM beats A3C in every scene and goal count", "invdm", "a3c"),
-                                      ("C4", "A3C+MgCl beats A3C everywhere", "mgcl", "a3c")):
-        w, n, notes = _compare(cells, sg, better, worse, metric)
-        rows.append({"claim": cid, "text": text,
-                     "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else f"needs {better} and {worse} runs",
-                     "verdict": verdict(w, n), "wins": w, "cells": n})
-    # C5, cell by cell: a cell counts only where InvDM+MgCl beats both InvDM and MgCl in it
-    w, n, notes = 0, 0, []
-    for s, k in sg:
-        both, a = [cells.get((s, k, m)) for m in ("invdm", "mgcl")], cells.get((s, k, "invdm+mgcl"))
-        if a is None or None in both:
-            continue
-        n += 1
-        margin = MARGIN * a["oracle"]
-        gaps = [a[metric][0] - b[metric][0] for b in both]
-        w += all(g > margin for g in gaps)
-        notes.append(f"{s} {k}g: {a[metric][0]:.0f} vs InvDM {both[0][metric][0]:.0f}{_tag(gaps[0], margin)}, "
-                     f"MgCl {both[1][metric][0]:.0f}{_tag(gaps[1], margin)}")
-    rows.append({"claim": "C5", "text": "InvDM+MgCl beats InvDM and MgCl alone in every cell",
-                 "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else "needs invdm+mgcl, invdm and mgcl runs",
-                 "verdict": verdict(w, n), "wins": w, "cells": n})
-
-    def gain(scene, k):
-        a, b = cells.get((scene, k, "invdm")), cells.get((scene, k, "a3c"))
-        if a is None or b is None:
-            return None
-        return (a[metric][0] - b[metric][0]) / max(a["oracle"], 1e-9)
-
-    pairs = [(gain("Kitchen", k), gain("Bathroom", k), k) for k in sorted({k for _, k in sg})]
-    pairs = [(g1, g2, k) for g1, g2, k in pairs if g1 is not None and g2 is not None]
-    # the gains are already fractions of the oracle: a difference within MARGIN is a tie
-    w = sum(g1 - g2 > MARGIN for g1, g2, _ in pairs)
-
-    rows.append({"claim": "C2", "text": "the InvDM gain (over A3C, per oracle) is larger in Kitchen than Bathroom",
-                 "measured": "; ".join(f"{k}g: Kitchen {g1:+.2f} vs Bathroom {g2:+.2f}{_tag(g1 - g2, MARGIN, 'smaller')}"
-                                       for g1, g2, k in pairs)
-                             or "needs Kitchen and Bathroom runs", "verdict": verdict(w, len(pairs)),
-                 "wins": w, "cells": len(pairs)})
-    # C3, per scene: each method's drop from 2 to 4 goals, in fractions of its oracle. "A3C drops
-    # sharply, A3C+InvDM holds": A3C drops by more than MARGIN and A3C+InvDM by at most MARGIN.
-    # Where A3C does not learn even with 2 goals it has nothing to drop from: inconclusive.
-    notes, w, n = [], 0, 0
-    for s in sorted({s for s, _ in sg}):
-        drop = {}
-        for m in ("a3c", "invdm"):
-            two, four = cells.get((s, 2, m)), cells.get((s, 4, m))
-            if two and four:
-                drop[m] = two[metric][0] / max(two["oracle"], 1e-9) - four[metric][0] / max(four["oracle"], 1e-9)
-        if len(drop) == 2:
-            two = cells[(s, 2, "a3c")]
-            if two[metric][0] <= MARGIN * two["oracle"]:
-                notes.append(f"{s}: A3C did not learn with 2 goals ({two[metric][0]:.0f}); inconclusive")
-                continue
-            n += 1
-            w += drop["a3c"] > MARGIN and drop["invdm"] <= MARGIN
-            notes.append(f"{s}: drop from 2 to 4 goals, per oracle: A3C {drop['a3c']:.2f}, InvDM {drop['invdm']:.2f}"
-                         + ("" if drop["a3c"] > MARGIN else " (A3C holds too)")
-                         + ("" if drop["invdm"] <= MARGIN else " (InvDM drops)"))
-    rows.append({"claim": "C3", "text": "going from 2 to 4 goals, A3C drops sharply while A3C+InvDM holds "
-                                        f"(drops by at most {MARGIN:.0%} of the oracle)",
-                 "measured": "; ".join(notes) or "needs 2- and 4-goal runs", "verdict": verdict(w, n),
-                 "wins": w, "cells": n})
-    return sorted(rows, key=lambda r: r["claim"])
 
 
 def pilot_scores(results: Sequence[dict], field: str = "invdm_coef") -> list[dict]:
@@ -602,77 +494,6 @@ def fig7_curves(results: Sequence[dict], scenes: Sequence[str], num_goals: int, 
     return out
 
 
-def fig7_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
-    """Claim C6 (paper Sec. V-C) against the stored runs, with Fig. 6's tie rule (:data:`MARGIN`).
-
-    Rows, each with ``claim``, ``text``, ``measured``, ``verdict`` (``holds``, ``partly (w/n)``,
-    ``fails`` or ``not measured``), ``wins`` and ``cells``:
-
-    - ``C6a``: multibranch beats single-branch, all four scenes, in every goal count, by
-      ``metric`` (``mean``: the whole run, speed and reward together);
-    - ``C6b``: the same by the reward reached (``final``: the last tenth of training);
-    - ``C6c``: multibranch is robust to the number of scenes: for each number of scenes
-      ``k > 1`` of the scaling study, its score per oracle drops from one scene by at most
-      :data:`MARGIN`; the note says whether single-branch drops by more.
-
-    A win is a gap larger than :data:`MARGIN` of the cell's oracle, cell by cell; a tie is no win.
-    """
-    cells = fig7_cells(results)
-
-    def verdict(w, n):
-        if n == 0:
-            return "not measured"
-        return "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
-
-    rows = []
-    four = sorted({(sc, k) for sc, k, _ in cells if len(sc) == len(FIG7_SCENES)}, key=lambda x: x[1])
-    for cid, what, m in (("C6a", "speed and reward (whole run)", metric), ("C6b", "reward reached (last tenth)", "final")):
-        w, n, notes = 0, 0, []
-        for sc, k in four:
-            a, b = cells.get((sc, k, "multibranch")), cells.get((sc, k, "single-branch"))
-            if a is None or b is None:
-                continue
-            n += 1
-            gap, margin = a[m][0] - b[m][0], MARGIN * a["oracle"]
-            w += gap > margin
-            notes.append(f"{len(sc)} scenes, {k}g: multibranch {a[m][0]:.0f} vs single-branch {b[m][0]:.0f}"
-                         f"{_tag(gap, margin)}")
-        rows.append({"claim": cid, "text": f"multibranch beats single-branch in every configuration: {what}",
-                     "measured": f"{w}/{n} cells; " + "; ".join(notes) if n else
-                                 "needs multibranch and single-branch runs in all four scenes",
-                     "verdict": verdict(w, n), "wins": w, "cells": n})
-    # C6c: scores per oracle as scenes are added, against one scene
-    k_goals = FIG7_SCALING_GOALS
-    ladder = sorted({sc for sc, k, _ in cells if k == k_goals}, key=len)
-    one = [sc for sc in ladder if len(sc) == 1]
-    w, n, notes = 0, 0, []
-
-    def per_oracle(sc, model):
-        c = cells.get((sc, k_goals, model))
-        return None if c is None else c[metric][0] / max(c["oracle"], 1e-9)
-
-    if one:
-        for sc in ladder:
-            if len(sc) == 1:
-                continue
-            drop = {model: None if per_oracle(sc, model) is None else per_oracle(one[0], model) - per_oracle(sc, model)
-                    for model in FIG7_MODELS}
-            if drop["multibranch"] is None:
-                continue
-            n += 1
-            w += drop["multibranch"] <= MARGIN
-            sb = drop["single-branch"]
-            notes.append(f"{len(sc)} scenes: drop per oracle, multibranch {drop['multibranch']:.2f}"
-                         + ("" if drop["multibranch"] <= MARGIN else " (drops)")
-                         + ("" if sb is None else f", single-branch {sb:.2f}"
-                            + (" (drops)" if sb > MARGIN else " (holds too)")))
-    rows.append({"claim": "C6c", "text": "multibranch is robust to more scenes: from one scene to k scenes its score "
-                                         f"per oracle drops by at most {MARGIN:.0%} ({k_goals} goals per scene)",
-                 "measured": "; ".join(notes) or "needs the scaling study (one scene and more, 4 goals each)",
-                 "verdict": verdict(w, n), "wins": w, "cells": n})
-    return rows
-
-
 def fig7_label(result: dict) -> str:
     """A Fig. 7 run's line in the comparison: its method, and the model for InvDM+MgCl."""
     c = result["config"]
@@ -723,50 +544,6 @@ def fig7_method_curves(results: Sequence[dict], num_goals: int, smooth: int = 5)
             for label, rs in groups.items()}
 
 
-def fig7_baseline_claims(results: Sequence[dict], metric: str = "mean") -> list[dict]:
-    """Claim C7 (paper Sec. V-C) against the stored runs, pair by pair with Fig. 6's tie rule (:data:`MARGIN`).
-
-    - ``C7a``: both InvDM+MgCl models beat every baseline, in each goal count of :data:`FIG7_GOALS`
-      (pairs: goal counts x 2 models x 5 baselines);
-    - ``C7b``: the baselines fall in the paper's order, TdVN > ICM > each of DQN+HER, DQN and A3C
-      (pairs: goal counts x 4).
-
-    Scores are :func:`fig7_method_scores` ``metric`` (the whole run by default: speed and reward),
-    each pair over the frames both of its methods' runs have. A pair counts once both of its
-    methods have runs; a win is a gap over :data:`MARGIN` of the oracle. While some pairs lack
-    runs, the verdict says so: ``"holds so far (2 of 20 pairs measured)"``.
-    """
-    def verdict(w, n, total):
-        if n == 0:
-            return "not measured"
-        v = "holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})")
-        return v if n == total else f"{v} so far ({n} of {total} pairs measured)"
-
-    pairs = {"C7a": [(p, b) for p in FIG7_PROPOSED for b in FIG7_BASELINES],
-             "C7b": [("tdvn", "icm")] + [("icm", b) for b in ("dqn+her", "dqn", "a3c")]}
-    texts = {"C7a": "InvDM+MgCl, multi- and single-branch, beats every baseline (A3C, DQN, DQN+HER, ICM, TdVN)",
-             "C7b": "the baselines rank TdVN > ICM > DQN+HER, DQN, A3C"}
-    rows = []
-    for cid, pp in pairs.items():
-        w, n, notes = 0, 0, []
-        for k in FIG7_GOALS:
-            for a, b in pp:
-                cells = fig7_method_scores(results, k, methods=(a, b))["methods"]
-                if a not in cells or b not in cells:
-                    continue
-                n += 1
-                gap = cells[a][metric][0] - cells[b][metric][0]
-                margin = MARGIN * (cells[a]["oracle"] + cells[b]["oracle"]) / 2
-                w += gap > margin
-                notes.append(f"{k}g: {a} {cells[a][metric][0]:.0f} vs {b} {cells[b][metric][0]:.0f}{_tag(gap, margin)}")
-        rows.append({"claim": cid, "text": texts[cid],
-                     "measured": (f"{w}/{n} pairs" + (f" ({n} of {len(pp) * len(FIG7_GOALS)} measured)"
-                                                      if n < len(pp) * len(FIG7_GOALS) else "")
-                                  + "; " + "; ".join(notes)) if n else "needs the baselines' runs",
-                     "verdict": verdict(w, n, len(pp) * len(FIG7_GOALS)), "wins": w, "cells": n})
-    return rows
-
-
 # ------------------------------------------------------------------ Fig. 8: generalisation to unseen rooms
 
 def _gen():
@@ -786,18 +563,6 @@ FIG8_BUDGET_HOURS = 10.0  # the generalisation grid's compute aim on this machin
 FIG8_FRAMES = {k: 500_000 for k in FIG8_ROOM_COUNTS}
 FIG8_FRAMES_ARE_PLACEHOLDERS = False
 FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
-NEAR_RANDOM = 0.05  # "near random": held-out success within 5 percentage points of the random walk's
-
-
-def _gap_within(gap: float) -> bool:
-    """``|gap| <= NEAR_RANDOM``, a gap of exactly the margin included even where floating point overshoots it
-    (``0.20 - 0.15`` is 0.05000000000000002)."""
-    return abs(gap) <= NEAR_RANDOM + 1e-9
-
-
-def _gap_beyond(gap: float) -> bool:
-    """``gap > NEAR_RANDOM``: more than the margin, a gap of exactly the margin excluded (see :func:`_gap_within`)."""
-    return gap > NEAR_RANDOM + 1e-9
 
 
 def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
@@ -884,66 +649,3 @@ def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
                     "random": float(np.mean([e["random"]["success_rate"] for e in evs])),
                     "oracle": float(np.mean([e["oracle"]["success_rate"] for e in evs]))}
     return out
-
-
-def fig8_claims(results: Sequence[dict], policy: str = FIG8_POLICY) -> list[dict]:
-    """C8 cell by cell (room counts) from stored results, on the held-out rooms' success rate.
-
-    - C8a: A3C and A3C+InvDM stay near random (within :data:`NEAR_RANDOM` of the random walk);
-    - C8b / C8c: A3C+Loop / A3C+Mapper beat A3C by more than :data:`NEAR_RANDOM`;
-    - C8d: A3C+Loop+Mapper beats every other model by more than :data:`NEAR_RANDOM`.
-    """
-    cells = fig8_cells(results, policy)
-    counts = sorted({k for k, _ in cells})
-
-    def verdict(w, n):
-        return "not measured" if n == 0 else ("holds" if w == n else ("fails" if w == 0 else f"partly ({w}/{n})"))
-
-    def s(k, m):
-        c = cells.get((k, m))
-        return None if c is None else c["success"][0]
-
-    rows = []
-    w = n = 0
-    notes = []
-    for k in counts:
-        for m in ("gen-a3c", "gen-a3c+invdm"):
-            if s(k, m) is None:
-                continue
-            n += 1
-            gap = s(k, m) - cells[(k, m)]["random"]
-            w += _gap_within(gap)
-            notes.append(f"{k} rooms {FIG8_LABELS[m]}: {s(k, m):.1%} (random {cells[(k, m)]['random']:.1%})")
-    rows.append({"claim": "C8a", "text": f"A3C and A3C+InvDM stay near random (within {NEAR_RANDOM * 100:.0f} points)",
-                 "measured": "; ".join(notes) or "needs gen-a3c or gen-a3c+invdm runs", "verdict": verdict(w, n),
-                 "wins": w, "cells": n})
-    for cid, m in (("C8b", "gen-a3c+loop"), ("C8c", "gen-a3c+mapper")):
-        w = n = 0
-        notes = []
-        for k in counts:
-            if s(k, m) is None or s(k, "gen-a3c") is None:
-                continue
-            n += 1
-            gap = s(k, m) - s(k, "gen-a3c")
-            w += _gap_beyond(gap)
-            notes.append(f"{k} rooms: {s(k, m):.1%} vs {s(k, 'gen-a3c'):.1%}")
-        rows.append({"claim": cid, "text": f"{FIG8_LABELS[m]} beats A3C at every room count (by more than "
-                                         f"{NEAR_RANDOM * 100:.0f} points)",
-                     "measured": "; ".join(notes) or f"needs {m} and gen-a3c runs", "verdict": verdict(w, n),
-                     "wins": w, "cells": n})
-    w = n = 0
-    notes = []
-    for k in counts:
-        best = s(k, "gen-a3c+loop+mapper")
-        others = {m: s(k, m) for m in FIG8_METHODS[:-1] if s(k, m) is not None}
-        if best is None or not others:
-            continue
-        n += 1
-        runner_up = max(others, key=others.get)
-        w += _gap_beyond(best - others[runner_up])
-        notes.append(f"{k} rooms: {best:.1%} vs {FIG8_LABELS[runner_up]} {others[runner_up]:.1%}")
-    rows.append({"claim": "C8d", "text": "A3C+Loop+Mapper is best at every room count (by more than "
-                                       f"{NEAR_RANDOM * 100:.0f} points)",
-                 "measured": "; ".join(notes) or "needs gen-a3c+loop+mapper and another model", "verdict": verdict(w, n),
-                 "wins": w, "cells": n})
-    return rows

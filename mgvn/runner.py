@@ -87,7 +87,8 @@ from . import a3c
 from .a3c import INVDM_ONLY_FIELDS, TRAINER_METHODS, A3CConfig
 from .diagnostics import feature_health
 from .evaluation import NetworkPolicy, RandomPolicy, ShortestPathPolicy, evaluate_episodes, evaluate_frames
-from .runs import _COMMIT_AT_IMPORT, _git_state, finite, load_checkpoint, provenance, unique_tmp, write_json_atomic  # noqa: F401
+from .runs import (_COMMIT_AT_IMPORT, ResultFileError, _git_state, finite, load_checkpoint, provenance,  # noqa: F401
+                   read_result, unique_tmp, write_json_atomic)
 from .scenes.graph import load_scene
 
 HEARTBEAT_S = 10.0
@@ -322,9 +323,9 @@ def identity_diff(stored: dict, asked: dict) -> list[tuple[str, object, object]]
 
 
 def _read_json(path: Path):
+    """A stored result file, ``None`` if there is none; a damaged one raises :class:`ResultFileError`."""
     try:
-        with open(path) as f:
-            return json.load(f)
+        return read_result(path)
     except FileNotFoundError:
         return None
 

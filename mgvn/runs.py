@@ -13,7 +13,8 @@ A learner module (:mod:`mgvn.a3c`, :mod:`mgvn.baselines.dqn`) holds only its alg
 - :func:`config_changes`: which fields of a config differ from the one a checkpoint was written by
   (a resume refuses another configuration);
 - :class:`Progress`: the progress bar;
-- :func:`write_json_atomic`, :func:`finite`, :func:`provenance`: result files.
+- :func:`write_json_atomic`, :func:`finite`, :func:`provenance`: result files; :func:`read_result` reads
+  one back, and a damaged one raises :class:`ResultFileError` naming the file and what to do.
 
 How a learner plugs into the grid runner is described in :mod:`mgvn.runner` (``LearnerSpec``).
 """
@@ -272,3 +273,18 @@ def threads_for(num_workers: int, threads_per_worker: int) -> int:
     if threads_per_worker > 0:
         return threads_per_worker
     return max(1, (os.cpu_count() or 1) // num_workers)
+
+
+class ResultFileError(ValueError):
+    """A result file that cannot be read (cut short, not JSON): the message names it and what to do."""
+
+
+def read_result(path: str | os.PathLike) -> dict:
+    """One stored result file; a damaged one raises :class:`ResultFileError` naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ResultFileError(
+            f"{path}: not a complete result file ({e}); it was probably cut short (a full disk, an interrupted "
+            "copy). Move it aside and run the grid again, which retrains that run") from e

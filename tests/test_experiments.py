@@ -1,11 +1,12 @@
-"""The resumable grid runner, its result files, and the Fig. 6 claims on constructed results."""
+"""The resumable grid runner, its result files, and the Fig. 6 scores on constructed results (the claims: test_claims.py)."""
 
 import json
 
+import numpy as np
 import pytest
 
 from mgvn.a3c import A3CConfig, load_checkpoint
-from mgvn.experiments import (LocalExecutor, cell_scores, fig6_claims, fig6_grid, final_checkpoint_path,
+from mgvn.experiments import (LocalExecutor, cell_scores, fig6_grid, final_checkpoint_path,
                               load_results, run_grid, run_name, stack_curves)
 
 
@@ -16,28 +17,12 @@ def _result(scene, k, method, seed, curve, oracle=200.0):
                            "random": {"episodes_per_2000_frames": 3.0}}}
 
 
-def test_claims_are_judged_from_the_numbers():
-    rs = []
-    for seed in (0, 1):
-        for k, a3c_level in ((2, 40), (4, 5)):
-            rs.append(_result("Bathroom", k, "a3c", seed, [a3c_level] * 10))
-            rs.append(_result("Bathroom", k, "invdm", seed, [60] * 10))
-            rs.append(_result("Bathroom", k, "mgcl", seed, [30] * 10))  # worse than A3C with 2 goals
-            rs.append(_result("Bathroom", k, "invdm+mgcl", seed, [80] * 10))
-    claims = {c["claim"]: c for c in fig6_claims(rs)}
-    assert claims["C1"]["verdict"] == "holds" and claims["C1"]["measured"].startswith("2/2")
-    assert claims["C4"]["verdict"] == "partly (1/2)"  # 30 < 40 with 2 goals, 30 > 5 with 4
-    assert (claims["C4"]["wins"], claims["C4"]["cells"]) == (1, 2)
-    assert claims["C5"]["verdict"] == "holds"
-    assert claims["C3"]["verdict"] == "holds"  # A3C 5/40, InvDM 60/60
-    assert claims["C2"]["verdict"] == "not measured"  # no Kitchen
+def test_cell_scores_are_means_and_sample_stds_over_seeds():
+    rs = [_result("Bathroom", 2, "a3c", seed, [level] * 10) for seed, level in enumerate((40, 40, 46))]
     cells = cell_scores(rs)
-    assert cells[("Bathroom", 2, "a3c")]["final"] == (40.0, 0.0, 2)
-    # a grid of A3C and InvDM only: C4 and C5 say which runs they need
-    few = {c["claim"]: c for c in fig6_claims([r for r in rs if r["config"]["method"] in ("a3c", "invdm")])}
-    assert few["C1"]["verdict"] == "holds"
-    assert few["C4"]["verdict"] == "not measured" and few["C4"]["measured"] == "needs mgcl and a3c runs"
-    assert few["C5"]["verdict"] == "not measured" and few["C5"]["measured"].startswith("needs invdm+mgcl")
+    mean, std, n = cells[("Bathroom", 2, "a3c")]["final"]
+    assert (mean, n) == (42.0, 3) and std == pytest.approx(np.sqrt(12.0))  # ddof=1: (4 + 4 + 16) / 2
+    assert cells[("Bathroom", 2, "a3c")]["oracle"] == 200.0
 
 
 def test_grid_order_puts_seeds_outermost():
@@ -115,14 +100,6 @@ def test_stack_curves_cuts_to_the_shortest_and_smooths():
     assert values.shape == (2, 6) and values[0, 0] == 1.0 and frames[0] == 6000
 
 
-def test_methods_that_both_stay_at_random_level_are_a_tie_not_a_win():
-    rs = [_result("Bathroom", k, m, 0, [level] * 10)
-          for k in (2, 4) for m, level in (("a3c", 3.0), ("invdm", 3.5))]
-    claims = {c["claim"]: c for c in fig6_claims(rs)}
-    assert claims["C1"]["verdict"] == "fails" and "(tie)" in claims["C1"]["measured"]
-    assert claims["C3"]["verdict"] == "not measured" and "inconclusive" in claims["C3"]["measured"]
-
-
 def test_a_partly_filled_last_window_is_left_out_of_scores_and_curves():
     from mgvn.experiments import complete_curve, curves_by_method, run_scores
 
@@ -136,28 +113,6 @@ def test_a_partly_filled_last_window_is_left_out_of_scores_and_curves():
     assert complete_curve({"curve": [3, 4], "frames": 4000}).tolist() == [3, 4]
 
 
-def test_c3_fails_when_invdm_drops_as_much_as_a3c():
-    # both fall from a good 2-goal level to the random level with 4 goals (as measured on the Bathroom)
-    rs = [_result("Bathroom", 2, "a3c", 0, [91] * 10, oracle=250.0), _result("Bathroom", 4, "a3c", 0, [3] * 10, oracle=216.0),
-          _result("Bathroom", 2, "invdm", 0, [120] * 10, oracle=250.0),
-          _result("Bathroom", 4, "invdm", 0, [4] * 10, oracle=216.0)]
-    c3 = {c["claim"]: c for c in fig6_claims(rs)}["C3"]
-    assert c3["verdict"] == "fails" and "A3C 0.35, InvDM 0.46" in c3["measured"]
-
-
-def test_c2_needs_a_gain_larger_by_more_than_the_margin():
-    # 2 goals: the Kitchen gain is clearly larger (0.30 vs 0.10 of the oracle); 4 goals: both
-    # methods sit at the random level in both scenes, gains +0.01 and +0.00: a tie, not a win
-    rs = []
-    for scene, k, a3c, invdm in (("Kitchen", 2, 10, 70), ("Bathroom", 2, 80, 100),
-                                 ("Kitchen", 4, 2, 4), ("Bathroom", 4, 3, 3)):
-        rs += [_result(scene, k, "a3c", 0, [a3c] * 10), _result(scene, k, "invdm", 0, [invdm] * 10)]
-    c2 = {c["claim"]: c for c in fig6_claims(rs)}["C2"]
-    assert c2["verdict"] == "partly (1/2)"
-    assert "2g: Kitchen +0.30 vs Bathroom +0.10;" in c2["measured"]
-    assert "4g: Kitchen +0.01 vs Bathroom +0.00 (tie)" in c2["measured"]
-
-
 def test_a_rerun_is_judged_against_the_stored_runs_spread():
     from mgvn.experiments import rerun_within_spread
 
@@ -169,33 +124,6 @@ def test_a_rerun_is_judged_against_the_stored_runs_spread():
     assert rows[0]["stored_std"] == pytest.approx(10.0)  # ddof=1: sqrt(((-10)^2 + 0 + 10^2) / 2)
     assert not any(r["within"] for r in rerun_within_spread(stored, far))
     assert rerun_within_spread(stored, [_result("Kitchen", 2, "a3c", 0, [1] * 10)]) == []  # no common cell
-
-
-def test_c5_counts_a_cell_only_where_both_single_methods_are_beaten():
-    # 2 goals: beats InvDM (100 vs 60) but ties MgCl (100 vs 95); 4 goals: beats MgCl, loses to InvDM
-    rs = []
-    for k, levels in ((2, dict(invdm=60, mgcl=95)), (4, dict(invdm=90, mgcl=40))):
-        rs += [_result("Bathroom", k, "invdm+mgcl", 0, [100 if k == 2 else 70] * 10)]
-        rs += [_result("Bathroom", k, m, 0, [v] * 10) for m, v in levels.items()]
-    c5 = {c["claim"]: c for c in fig6_claims(rs)}["C5"]
-    assert c5["verdict"] == "fails" and (c5["wins"], c5["cells"]) == (0, 2)
-    assert "Bathroom 2g: 100 vs InvDM 60, MgCl 95 (tie)" in c5["measured"]
-    assert "Bathroom 4g: 70 vs InvDM 90 (worse), MgCl 40" in c5["measured"]
-
-
-def test_c3_needs_invdm_to_hold_within_the_margin_and_a3c_to_learn_with_2_goals():
-    def cell(scene, a3c2, a3c4, invdm2, invdm4):
-        return [_result(scene, 2, "a3c", 0, [a3c2] * 10), _result(scene, 4, "a3c", 0, [a3c4] * 10),
-                _result(scene, 2, "invdm", 0, [invdm2] * 10), _result(scene, 4, "invdm", 0, [invdm4] * 10)]
-
-    # oracle 200, margin 10: the Bathroom's InvDM drops 40 (less than A3C's 80, but more than the margin);
-    # the Kitchen's A3C never leaves the random level with 2 goals
-    rs = cell("Bathroom", 100, 20, 120, 80) + cell("Kitchen", 5, 3, 60, 58) + cell("Bedroom", 100, 20, 100, 95)
-    c3 = {c["claim"]: c for c in fig6_claims(rs)}["C3"]
-    assert c3["verdict"] == "partly (1/2)" and (c3["wins"], c3["cells"]) == (1, 2)
-    assert "Bathroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.20 (InvDM drops)" in c3["measured"]
-    assert "Kitchen: A3C did not learn with 2 goals (5); inconclusive" in c3["measured"]
-    assert "Bedroom: drop from 2 to 4 goals, per oracle: A3C 0.40, InvDM 0.03" in c3["measured"]
 
 
 def test_a_pilot_picks_the_best_whole_run_mean_and_names_the_ties():
@@ -215,10 +143,3 @@ def test_a_pilot_picks_the_best_whole_run_mean_and_names_the_ties():
     assert [r["tie"] for r in rows] == [False, False, True]
 
 
-def test_a_verdict_shows_the_cells_it_rests_on_once():
-    from mgvn.experiments import counted_verdict
-
-    assert counted_verdict({"verdict": "holds", "wins": 8, "cells": 8}) == "holds (8/8)"
-    assert counted_verdict({"verdict": "fails", "wins": 0, "cells": 7}) == "fails (0/7)"
-    assert counted_verdict({"verdict": "partly (1/2)", "wins": 1, "cells": 2}) == "partly (1/2)"
-    assert counted_verdict({"verdict": "not measured", "wins": 0, "cells": 0}) == "not measured"

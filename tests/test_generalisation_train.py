@@ -205,7 +205,8 @@ def test_the_matching_label_checker_accepts_the_reference_and_rejects_boundary_m
 def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_path, monkeypatch):
     import json
 
-    from mgvn.experiments import fig8_claims, fig8_grid, load_results
+    from mgvn.claims import fig8_claim_cells
+    from mgvn.experiments import fig8_grid, load_results
     from mgvn.runner import attempt_run
 
     monkeypatch.setattr(gtrain, "held_out_rooms", lambda: ("Bathroom-100",))  # one held-out room keeps it short
@@ -219,50 +220,8 @@ def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_pat
     assert held["oracle"]["success_rate"] == 1.0 and 0 <= held["sampling"]["success_rate"] <= 1
     assert payload["scenes"] == ["Bathroom-0"] and (tmp_path / "checkpoints" / f"{first['run']}.final.pt").exists()
     assert attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)["status"] == "done"  # skipped
-    (c8a, *_), = [fig8_claims(load_results(tmp_path))]
-    assert c8a["cells"] == 0  # gen-a3c+loop alone measures no C8a cell
-
-
-def test_fig8_claims_are_judged_cell_by_cell_from_stored_held_out_rates():
-    from mgvn.experiments import fig8_claims
-
-    def result(rooms, method, seed, sampling, random=0.13):
-        return {"config": {"rooms": rooms, "method": method}, "seed": seed,
-                "held_out_eval": {"sampling": {"success_rate": sampling}, "random": {"success_rate": random},
-                                  "oracle": {"success_rate": 1.0}}}
-
-    rs = []
-    for seed, jitter in enumerate((0.0, 0.02)):
-        rs += [result(4, "gen-a3c", seed, 0.14 + jitter), result(4, "gen-a3c+loop+mapper", seed, 0.40 + jitter),
-               result(8, "gen-a3c", seed, 0.30 + jitter), result(8, "gen-a3c+loop+mapper", seed, 0.33 + jitter),
-               result(4, "gen-a3c+loop", seed, 0.25), result(8, "gen-a3c+loop", seed, 0.45)]
-    claims = {c["claim"]: c for c in fig8_claims(rs)}
-    assert claims["C8a"]["verdict"] == "partly (1/2)"  # 15% at 4 rooms is near 13%; 31% at 8 is not
-    assert claims["C8b"]["verdict"] == "holds"  # loop beats a3c by > 5 points at 4 and 8 rooms
-    assert claims["C8c"]["verdict"] == "not measured"
-    assert claims["C8d"]["verdict"] == "partly (1/2)"  # at 8 rooms loop (45%) beats loop+mapper (34%)
-    # the texts name the models as Fig. 8 does, the runner-up included
-    assert claims["C8b"]["text"].startswith("A3C+Loop beats A3C")
-    assert "4 rooms A3C: 15.0% (random 13.0%)" in claims["C8a"]["measured"]
-    assert "8 rooms: 34.0% vs A3C+Loop 45.0%" in claims["C8d"]["measured"]
-
-
-def test_fig8_claims_judge_a_gap_of_exactly_the_margin_the_same_whatever_the_rounding():
-    from mgvn.experiments import fig8_claims
-
-    def result(method, sampling, random):
-        return {"config": {"rooms": 4, "method": method}, "seed": 0,
-                "held_out_eval": {"sampling": {"success_rate": sampling}, "random": {"success_rate": random},
-                                  "oracle": {"success_rate": 1.0}}}
-
-    assert 0.20 - 0.15 > 0.05 and 0.30 - 0.25 < 0.05  # floating point overshoots one and undershoots the other
-    for low, high in ((0.15, 0.20), (0.25, 0.30)):
-        near = {c["claim"]: c for c in fig8_claims([result("gen-a3c", high, low), result("gen-a3c+invdm", low, low)])}
-        assert near["C8a"]["verdict"] == "holds"  # 5 points above random is still near random
-        beats = {c["claim"]: c for c in fig8_claims([result("gen-a3c", low, low), result("gen-a3c+loop", high, low),
-                                                     result("gen-a3c+loop+mapper", high + 0.05, low)])}
-        assert beats["C8b"]["verdict"] == "fails"  # 5 points over A3C is not more than the margin
-        assert beats["C8d"]["verdict"] == "fails"  # nor 5 points over the runner-up
+    cells = fig8_claim_cells(load_results(tmp_path))
+    assert all(not c for c in cells.values())  # gen-a3c+loop alone is no cell of any C8 claim
 
 
 # ------------------------------------------------------------------ sizing the grid

@@ -13,9 +13,8 @@ import torch
 from mgvn.a3c import A3CConfig, Learner, NetworkPolicy, SharedRMSprop, load_checkpoint, observation_tensor, train
 from mgvn.envs import MultiSceneNavigation, SceneSet, resolve_goals
 from mgvn.evaluation import RandomPolicy, ShortestPathPolicy, evaluate_frames
-from mgvn.experiments import (FIG7_BASELINE_FRAMES, FIG7_BASELINES, FIG7_FRAMES, FIG7_SCENES, MARGIN, RESULTS_DIR,
-                              fig7_baseline_claims,
-                              fig7_claims, fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, load_results,
+from mgvn.experiments import (FIG7_BASELINE_FRAMES, FIG7_BASELINES, FIG7_FRAMES, FIG7_SCENES, RESULTS_DIR,
+                              fig7_curves, fig7_grid, fig7_method_curves, fig7_method_scores, load_results,
                               plateau_frame, run_name, size_fig7_baseline_frames, size_fig7_frames)
 from mgvn.invdm import invdm_batch
 from mgvn.nets import BranchedLinear, MultigoalNet
@@ -312,26 +311,12 @@ def _result(scenes, goals, multibranch, curve, oracle=100.0, seed=0, method="inv
 ALL = ("Bathroom", "Bedroom", "Kitchen", "LivingRoom")
 
 
-def test_c6_is_judged_cell_by_cell_with_the_fig6_tie_rule():
-    tie = 100 * MARGIN / 2  # a gap within the margin: a tie, not a win
-    results = [
-        _result(ALL, 2, True, [60] * 10), _result(ALL, 2, False, [40] * 10),  # multibranch wins
-        _result(ALL, 4, True, [50 + tie] * 10), _result(ALL, 4, False, [50] * 10),  # a tie
-        _result(ALL[:1], 4, False, [70] * 10),  # one scene: both models
-        _result(ALL[:2], 4, True, [68] * 10), _result(ALL[:2], 4, False, [50] * 10),
-        _result(ALL[:3], 4, True, [55] * 10), _result(ALL[:3], 4, False, [30] * 10),
-    ]
-    rows = {r["claim"]: r for r in fig7_claims(results)}
-    assert (rows["C6a"]["wins"], rows["C6a"]["cells"], rows["C6a"]["verdict"]) == (1, 2, "partly (1/2)")
-    assert "(tie)" in rows["C6a"]["measured"]
-    # robustness per oracle from 1 scene (0.70): 2 scenes 0.68 holds, 3 scenes 0.55 drops, 4 scenes 0.525 drops
-    c = rows["C6c"]
-    assert (c["wins"], c["cells"]) == (1, 3) and "single-branch 0.20 (drops)" in c["measured"]
+def test_fig7_curves_give_the_one_scene_run_to_both_models_and_split_by_scene():
+    results = [_result(ALL, 2, True, [60] * 10), _result(ALL, 2, False, [40] * 10), _result(ALL[:1], 4, False, [70] * 10)]
     curves = fig7_curves(results, ALL[:1], 4, smooth=1)
     assert set(curves) == {"single-branch", "multibranch"}  # the one-scene run stands for both models
     per_scene = fig7_curves(results, ALL, 2, smooth=1, scene="Bedroom")
     assert per_scene["multibranch"][1][0, 0] == 15.0
-    assert all(r["verdict"] == "not measured" for r in fig7_claims([]))
 
 
 def test_the_fig7_frames_are_what_the_rule_gives_for_the_stored_pilot():
@@ -378,37 +363,17 @@ def test_the_baselines_train_the_proposed_models_frames_unless_dqn_must_be_cut_t
         size_fig7_baseline_frames(1_000_000, {k: v for k, v in fps.items() if k != "tdvn"})
 
 
-def test_c7_is_judged_pair_by_pair_over_the_frames_both_methods_have():
+def test_fig7_method_scores_and_curves_cut_to_the_panels_shortest_run():
     def run(goals, method, curve, multibranch=False, seed=0):
         return _result(ALL, goals, multibranch, curve, seed=seed, method=method)
 
-    results = [  # 2 goals: the paper's order, with DQN cut to 6 windows; multibranch learns nothing after them
-        run(2, "invdm+mgcl", [60] * 6 + [0] * 4, True), run(2, "invdm+mgcl", [55] * 10), run(2, "tdvn", [40] * 10),
-        run(2, "icm", [30] * 10), run(2, "dqn+her", [10] * 10), run(2, "dqn", [10] * 6),
-        run(2, "a3c", [4] * 10), run(2, "a3c", [6] * 10, seed=1),
-        # 4 goals: single-branch ties TdVN and ICM, TdVN ties ICM, and DQN beats ICM and single-branch
-        run(4, "invdm+mgcl", [50] * 10, True), run(4, "invdm+mgcl", [43] * 10), run(4, "tdvn", [40] * 10),
-        run(4, "icm", [42] * 10), run(4, "dqn+her", [20] * 10), run(4, "dqn", [50] * 10), run(4, "a3c", [5] * 10)]
+    results = [run(2, "invdm+mgcl", [60] * 6 + [0] * 4, True), run(2, "invdm+mgcl", [55] * 10),
+               run(2, "dqn", [10] * 6), run(2, "a3c", [4] * 10), run(2, "a3c", [6] * 10, seed=1)]
     two = fig7_method_scores(results, 2)
     assert two["frames"] == 12_000 and two["methods"]["invdm+mgcl multibranch"]["mean"][0] == 60.0
     assert two["methods"]["a3c"]["mean"] == pytest.approx((5.0, np.sqrt(2), 2))  # std over seeds, ddof=1
-    rows = {r["claim"]: r for r in fig7_baseline_claims(results)}
-    # 2 goals: multibranch beats DQN over DQN's 6 windows (60 vs 10) but only ties TdVN over all 10 (36 vs 40): 9 of 10;
-    # 4 goals: multibranch ties DQN (4 of 5), single-branch wins over DQN+HER and A3C only (2 of 5)
-    assert (rows["C7a"]["wins"], rows["C7a"]["cells"], rows["C7a"]["verdict"]) == (15, 20, "partly (15/20)")
-    assert "2g: invdm+mgcl multibranch 36 vs tdvn 40 (tie)" in rows["C7a"]["measured"]
-    assert "2g: invdm+mgcl multibranch 60 vs dqn 10;" in rows["C7a"]["measured"]
-    assert "4g: invdm+mgcl single-branch 43 vs dqn 50 (worse)" in rows["C7a"]["measured"]
-    # 2 goals: 4 of 4; 4 goals: TdVN ties ICM, ICM is behind DQN
-    assert (rows["C7b"]["wins"], rows["C7b"]["cells"]) == (6, 8) and "4g: tdvn 40 vs icm 42 (tie)" in rows["C7b"]["measured"]
-    assert all(r["verdict"] == "not measured" for r in fig7_baseline_claims(results[:1]))
-    first = {r["claim"]: r for r in fig7_baseline_claims(results[:3])}  # 2 goals: both models and TdVN only
-    assert (first["C7a"]["wins"], first["C7a"]["cells"]) == (1, 2)  # single-branch beats TdVN, multibranch ties
-    assert first["C7a"]["verdict"] == "partly (1/2) so far (2 of 20 pairs measured)"
-    assert first["C7b"]["verdict"] == "not measured"
     curves = fig7_method_curves(results, 2, smooth=1)
     assert curves["dqn"][1].shape == (1, 6) and curves["a3c"][1].shape == (2, 10)  # each method to its own shortest run
-
 
 def test_the_plateau_is_the_first_smoothed_window_at_a_fraction_of_the_runs_own_best():
     r = _result(ALL, 4, True, [0] * 10 + [10] * 10 + [20] * 30)
