@@ -28,7 +28,7 @@ from torch import nn
 from ..nets import NUM_ACTIONS
 
 __all__ = ["LOOP_CLASSES", "NUM_LOOP_CLASSES", "NEAR_STEPS", "FAR_STEPS", "loop_closure_labels", "loop_label",
-           "LoopClosureTracker", "LoopClosureHead", "loop_closure_loss", "class_weights"]
+           "LoopClosureTracker", "LoopClosureTable", "LoopClosureHead", "loop_closure_loss", "class_weights"]
 
 LOOP_CLASSES = ("revisit after < 10 steps", "revisit after 10-100 steps", "revisit after > 100 steps",
                 "first visit")
@@ -92,6 +92,33 @@ class LoopClosureTracker:
             self.last[b][s] = t
             self.t[b] += 1
         return out
+
+
+class LoopClosureTable:
+    """:class:`LoopClosureTracker` without a Python loop: each environment's last visit of every state in one table.
+
+    ``last: (B, N) int64`` holds the episode step at which environment ``b`` last stood in
+    state ``s`` (``-1``: not in this episode); ``num_states`` is ``N``, the number of state ids.
+    """
+
+    def __init__(self, batch: int, num_states: int):
+        self.batch = batch
+        self.t = np.zeros(batch, dtype=np.int64)
+        self.last = np.full((batch, num_states), -1, dtype=np.int64)
+        self._rows = np.arange(batch)
+
+    def step(self, states: np.ndarray, reset: np.ndarray | None = None) -> np.ndarray:
+        """``states: (B,)`` -> ``(B,) int64`` labels, as :meth:`LoopClosureTracker.step`."""
+        states = np.asarray(states, dtype=np.int64)
+        if reset is not None and reset.any():
+            self.last[reset] = -1
+            self.t[reset] = 0
+        last = self.last[self._rows, states]
+        gap = self.t - last
+        out = np.where(last < 0, FIRST_VISIT, np.where(gap < NEAR_STEPS, 0, np.where(gap <= FAR_STEPS, 1, 2)))
+        self.last[self._rows, states] = self.t
+        self.t += 1
+        return out.astype(np.int64)
 
 
 def one_hot_actions(prev_action: torch.Tensor) -> torch.Tensor:

@@ -19,6 +19,14 @@ name                    layer                                                   
 ======================  ==========================================================  ===================
 
 The five models of Fig. 8 are :data:`VARIANTS`; build one with :func:`build_variant`.
+
+Two ways to run the same equations: :meth:`GeneralisationNet.step` and :meth:`~GeneralisationNet.unroll`
+step by step, as the layers read; :meth:`~GeneralisationNet.act` and
+:meth:`~GeneralisationNet.unroll_batched` split the first pair layer's weight into its state and
+target halves, ``W [f_s; f_g] = W_s f_s + W_g f_g``, so that the target half is computed once per
+target (:meth:`~GeneralisationNet.goal_projection`) instead of once per step, and the update runs
+every layer that is not recurrent once over all ``T * B`` rows of a rollout. They agree up to the
+order of float sums.
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..nets import NUM_ACTIONS
-from .loop_closure import LoopClosureHead
+from .loop_closure import LoopClosureHead, one_hot_actions
 from .matching import MatchingHead
 
 __all__ = ["GeneralisationNet", "RecurrentState", "VARIANTS", "build_variant"]
@@ -132,6 +140,62 @@ class GeneralisationNet(nn.Module):
         """``(..., D), (..., D) -> (..., 256)``: FC 512, FC 256 (ReLU) on ``concat(f_a, f_b)``; vector 2 for ``(f_s, f_g)``."""
         return F.relu(self.pair_fc2(F.relu(self.pair_fc1(torch.cat([f_a, f_b], dim=-1)))))
 
+    def goal_projection(self, f_g: torch.Tensor) -> torch.Tensor:
+        """``(..., D) -> (..., 512)``: the target half ``W_g f_g`` of the first pair layer (no bias)."""
+        return F.linear(f_g, self.pair_fc1.weight[:, self.feature_dim:])
+
+    def pair_projected(self, f_s: torch.Tensor, g_proj: torch.Tensor) -> torch.Tensor:
+        """:meth:`pair` of ``(f_s, f_g)`` from ``f_s: (..., D)`` and ``g_proj = goal_projection(f_g): (..., 512)``."""
+        x = torch.addmm(self.pair_fc1.bias, f_s.reshape(-1, self.feature_dim),
+                         self.pair_fc1.weight[:, :self.feature_dim].t()).view(*f_s.shape[:-1], -1)
+        return F.relu(self.pair_fc2(F.relu(x + g_proj)))
+
+    def act(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
+            reset: torch.Tensor | None = None):
+        """:meth:`step` with the target given as ``g_proj = goal_projection(f_g): (B, 512)``; the same outputs."""
+        h_s, c_s = self.lstm(f_s, (_keep(state.h_s, reset), _keep(state.c_s, reset)))
+        parts = [F.relu(self.fc_1(h_s)), self.pair_projected(f_s, g_proj)]
+        loop_logits, h_b, c_b = None, None, None
+        if self.loop is not None:
+            if reset is not None:
+                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            loop_logits, hb_out, (h_b, c_b) = self.loop(f_s, prev_action, (_keep(state.h_b, reset),
+                                                                           _keep(state.c_b, reset)))
+            parts.append(hb_out)
+        z = torch.cat(parts, dim=-1)
+        return self.policy(z), self.value(z).squeeze(-1), loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+
+    def unroll_batched(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None,
+                       state: RecurrentState, reset: torch.Tensor | None = None):
+        """:meth:`unroll` with every layer but the two LSTMs' recurrences run once over the ``T * B`` rows.
+
+        ``f_s: (T, B, D)``, ``g_proj: (T, B, 512)`` (:meth:`goal_projection` of the targets),
+        ``prev_action, reset: (T, B)``. The LSTMs' input projections ``W_ih x + b_ih`` are one
+        matrix product over the rollout; only ``W_hh h_{t-1}`` is stepped. Returns what
+        :meth:`unroll` returns.
+        """
+        T, B, D = f_s.shape
+        flat = f_s.reshape(T * B, D)
+        h_s, c_s, hs = _lstm_sequence(F.linear(flat, self.lstm.weight_ih, self.lstm.bias_ih).view(T, B, -1),
+                                      self.lstm.weight_hh, self.lstm.bias_hh, state.h_s, state.c_s, reset)
+        parts = [F.relu(self.fc_1(hs)), self.pair_projected(f_s, g_proj)]
+        loop_logits, h_b, c_b = None, None, None
+        if self.loop is not None:
+            if prev_action is None:
+                raise ValueError("the loop head needs prev_action (T, B) long, -1 where there is none")
+            if reset is not None:
+                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            w = self.loop.lstm.weight_ih  # (4H, D + 3): the view's columns, then the previous action's
+            x = (torch.addmm(self.loop.lstm.bias_ih, flat, w[:, :D].t())
+                 + one_hot_actions(prev_action).view(T * B, -1) @ w[:, D:].t())
+            h_b, c_b, hb = _lstm_sequence(x.view(T, B, -1), self.loop.lstm.weight_hh, self.loop.lstm.bias_hh,
+                                          state.h_b, state.c_b, reset)
+            hb_out = F.relu(self.loop.fc2(F.relu(self.loop.fc1(hb))))
+            loop_logits = self.loop.out(hb_out)
+            parts.append(hb_out)
+        z = torch.cat(parts, dim=-1)
+        return self.policy(z), self.value(z).squeeze(-1), loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+
     def step(self, f_s: torch.Tensor, f_g: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
              reset: torch.Tensor | None = None):
         """One step for ``B`` environments.
@@ -185,6 +249,24 @@ class GeneralisationNet(nn.Module):
         if self.action_predictor is None:
             raise ValueError(f"this network ({self.variant}) has no InvDM head (invdm=True)")
         return self.action_predictor(self.pair(f_prev, f_next))
+
+
+def _lstm_sequence(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, h: torch.Tensor, c: torch.Tensor,
+                   reset: torch.Tensor | None):
+    """An :class:`~torch.nn.LSTMCell` stepped over ``x_proj = W_ih x + b_ih: (T, B, 4H)`` (gates i, f, g, o).
+
+    ``h, c: (B, H)`` the state before step 0; ``reset: (T, B) bool`` zeroes it before a step.
+    Returns the last ``h, c`` and every step's ``h: (T, B, H)``.
+    """
+    hs = []
+    for t in range(x_proj.shape[0]):
+        if reset is not None:
+            h, c = _keep(h, reset[t]), _keep(c, reset[t])
+        i, f, g, o = (x_proj[t] + F.linear(h, w_hh, b_hh)).chunk(4, dim=-1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        hs.append(h)
+    return h, c, torch.stack(hs)
 
 
 def build_variant(name: str, feature_dim: int = 1280, hidden: int = 256, init: str = "orthogonal") -> GeneralisationNet:

@@ -39,7 +39,7 @@ from ..invdm import invdm_batch, invdm_loss
 from ..runs import Progress, TrainResult, resume_from, record_episodes, save_checkpoint, threads_for
 from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
-from .loop_closure import LoopClosureTracker, class_weights, loop_closure_loss
+from .loop_closure import LoopClosureTable, LoopClosureTracker, class_weights, loop_closure_loss
 from .matching import matching_loss, sample_matching_pairs
 from .net import VARIANTS, GeneralisationNet, build_variant
 
@@ -55,6 +55,10 @@ TEST_ROOM_SEED = 100  # test rooms are generator seed 100 of each category; trai
 # (book: How we read the paper, read-test-cap).
 TEST_MAX_STEPS = 150
 AUX_UPDATES = ("alternate", "joint")
+IMPLEMENTATIONS = ("batched", "stepwise")
+"""How :func:`train` runs the same equations: ``batched`` (:func:`_rollout_batched`, :func:`update_batched`)
+or ``stepwise``, layer by layer and step by step (:func:`_rollout`, :func:`update`; the learner the stored
+Fig. 8 grid ran)."""
 
 _A3C = A3CConfig()
 
@@ -275,7 +279,7 @@ def _aux_loss(net, cfg, r, loop_logits, feats, episodes, rng):
         losses.append(lb)
         stats.update(loop_loss=float(lb.detach()), loop_acc=acc)
     if net.matcher is not None:  # Eq. 7 on pairs of each environment's current episode
-        a, b, lab = zip(*(sample_matching_pairs(s, cfg.matching_pairs, rng) for s in episodes.states if s))
+        a, b, lab = zip(*(sample_matching_pairs(s, cfg.matching_pairs, rng) for s in episodes.states if len(s)))
         a, b, lab = (torch.from_numpy(np.concatenate(x)) for x in (a, b, lab))
         lc, acc = matching_loss(net.matching_logits(feats[a], feats[b]), lab)
         losses.append(lc)
@@ -307,6 +311,11 @@ def update(net, cfg, r, feats, episodes, optimizers, rng) -> dict:
     """The A3C loss (Eq. 1-4) and the auxiliary losses of one rollout ``r``, stepped as ``cfg.aux_update`` says."""
     logits, values, loop_logits, _ = net.unroll(feats[r["states"]], feats[r["goals"]], r["prev_actions"],
                                                 r["start_state"], r["reset"])
+    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng)
+
+
+def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng) -> dict:
+    """The losses of one rollout from the network's outputs over it, and the RMSProp step(s)."""
     returns = n_step_returns(r["rewards"], r["dones"], r["bootstrap"], cfg.gamma)  # Eq. 1
     pl, vl, en = a3c_losses(logits, values, r["actions"], returns)  # Eq. 2-4
     n = r["actions"].numel()
@@ -332,6 +341,83 @@ def update(net, cfg, r, feats, episodes, optimizers, rng) -> dict:
     return stats
 
 
+# ------------------------------------------------------------------ the same rollout and update, batched
+
+class EpisodeBuffer:
+    """:class:`Episodes` in arrays: ``states: (B, capacity)`` of each current episode, its ``length: (B,)``,
+    and the loop labels from a :class:`LoopClosureTable` over ``num_states`` state ids."""
+
+    def __init__(self, batch: int, num_states: int, capacity: int = 1024):
+        self.buf = np.zeros((batch, capacity), dtype=np.int64)
+        self.length = np.zeros(batch, dtype=np.int64)
+        self.loop = LoopClosureTable(batch, num_states)
+        self._rows = np.arange(batch)
+
+    def step(self, states: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        self.length[starts] = 0
+        if self.length.max() >= self.buf.shape[1]:
+            self.buf = np.concatenate([self.buf, np.zeros_like(self.buf)], axis=1)
+        self.buf[self._rows, self.length] = states
+        self.length += 1
+        return self.loop.step(states, starts)
+
+    @property
+    def states(self) -> list[np.ndarray]:
+        """Each environment's current episode, ``(length_b,)`` state ids (as :attr:`Episodes.states`)."""
+        return [self.buf[b, :n] for b, n in enumerate(self.length)]
+
+
+def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, episodes, gen, cfg):
+    """:func:`_rollout` with the targets' half of the pair layer computed once per rollout for every target.
+
+    The weights do not change within a rollout, so ``W_g f_g`` of each target (``(G, 512)``,
+    :meth:`GeneralisationNet.goal_projection`) serves every step of every environment that acts
+    for it. Also returns ``goal_slots: (T, B)``, each step's target as an index into ``goals_global``.
+    """
+    T, B = cfg.t_max, cfg.envs
+    states, goal_slots, actions, prev_actions, loop_labels = (np.empty((T, B), np.int64) for _ in range(5))
+    rewards, dones, reset = np.empty((T, B), np.float32), np.empty((T, B), bool), np.empty((T, B), bool)
+    per_room = np.zeros(env.scene_set.num_scenes, np.int64)
+    start_state = state
+    starts_np = starts.numpy().copy()
+    with torch.no_grad():
+        g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])  # (G, 512)
+        for t in range(T):
+            states[t], goal_slots[t], reset[t] = env.state, env.goal_index, starts_np
+            prev_actions[t] = prev_action.numpy()
+            loop_labels[t] = episodes.step(env.state, starts_np)
+            logits, _, _, state = net.act(feats[torch.from_numpy(states[t])], g_proj[torch.from_numpy(goal_slots[t])],
+                                          prev_action, state, torch.from_numpy(reset[t]))
+            prev_action = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
+            actions[t] = prev_action.numpy()
+            step = env.step(actions[t])
+            dones[t] = step.terminated | step.truncated
+            rewards[t] = step.reward
+            per_room += np.bincount(env.scene_of_env[step.terminated], minlength=len(per_room))
+            starts_np = dones[t].copy()
+        starts = torch.from_numpy(starts_np)
+        _, bootstrap, _, _ = net.act(feats[torch.from_numpy(env.state)], g_proj[torch.from_numpy(env.goal_index)],
+                                     prev_action, state, starts)
+    r = {k: torch.from_numpy(v) for k, v in dict(states=states, goal_slots=goal_slots, actions=actions,
+                                                 prev_actions=prev_actions, rewards=rewards, dones=dones, reset=reset,
+                                                 loop_labels=loop_labels).items()}
+    r.update(goals=torch.from_numpy(np.asarray(goals_global))[r["goal_slots"]], bootstrap=bootstrap,
+             start_state=start_state, reached=int(per_room.sum()), per_room=per_room)
+    return r, state, prev_action, starts
+
+
+def update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global) -> dict:
+    """:func:`update` with :meth:`GeneralisationNet.unroll_batched`: the same losses (Eq. 1-7) and steps.
+
+    The targets' half of the pair layer is taken once per target (``goals_global: (G,)`` state
+    ids) and gathered for the rollout's ``goal_slots``.
+    """
+    g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])[r["goal_slots"]]  # (T, B, 512)
+    logits, values, loop_logits, _ = net.unroll_batched(feats[r["states"]], g_proj, r["prev_actions"],
+                                                        r["start_state"], r["reset"])
+    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng)
+
+
 def _optimizers(cfg, net, square_avg=None):
     params = list(net.parameters())
     sq = square_avg or ([torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params])
@@ -342,14 +428,18 @@ def _optimizers(cfg, net, square_avg=None):
 # ------------------------------------------------------------------ training
 
 def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progress: bool = True,
-          callback=None, rooms: Sequence[SceneGraph] | None = None) -> TrainResult:
+          callback=None, rooms: Sequence[SceneGraph] | None = None, implementation: str = "batched") -> TrainResult:
     """Train one Fig. 8 model on ``cfg.rooms`` training rooms; resume from ``checkpoint`` if it exists.
 
     ``callback(*_)`` is called after every rollout (the runner's claim check); ``rooms``: prebuilt
     rooms to train in instead of ``cfg``'s (:func:`room_set`). A resumed run
     keeps its network, optimizer statistics, curve and frames, and starts new episodes.
+    ``implementation``: one of :data:`IMPLEMENTATIONS`, the same equations run batched or step by step.
     """
     cfg.validate()
+    if implementation not in IMPLEMENTATIONS:
+        raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
+    batched = implementation == "batched"
     torch.set_num_threads(threads_for(1, cfg.threads_per_worker))
     torch.manual_seed(cfg.seed)
     scene_set, feats, goals = room_set(cfg, rooms)
@@ -370,7 +460,7 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
     rng = np.random.default_rng(cfg.seed + frames + 1)
     state, prev_action = net.initial_state(cfg.envs), torch.full((cfg.envs,), -1, dtype=torch.long)
     starts = torch.ones(cfg.envs, dtype=torch.bool)
-    episodes = Episodes(cfg.envs)
+    episodes = EpisodeBuffer(cfg.envs, len(feats)) if batched else Episodes(cfg.envs)
     bar = Progress(cfg.total_frames, frames, progress, cfg.method)
     t0, last_ckpt = time.time(), frames
     sums: dict[str, float] = {}
@@ -384,10 +474,14 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
                                "wall_time_s": prior_wall + time.time() - t0})
 
     while frames < cfg.total_frames:
-        r, state, prev_action, starts = _rollout(net, env, feats, goals_global, state, prev_action, starts, episodes,
-                                                 gen, cfg)
+        rollout = _rollout_batched if batched else _rollout
+        r, state, prev_action, starts = rollout(net, env, feats, goals_global, state, prev_action, starts, episodes,
+                                                gen, cfg)
         state = type(state)(*(None if x is None else x.detach() for x in state))
-        s = update(net, cfg, r, feats, episodes, optimizers, rng)
+        if batched:
+            s = update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global)
+        else:
+            s = update(net, cfg, r, feats, episodes, optimizers, rng)
         n = r["actions"].numel()
         frames += n
         record_episodes(curve, frames, r["reached"])
