@@ -7,10 +7,12 @@ only_build_toc_files: true
 exclude_patterns: [_build, _vendor, _ext, "**.ipynb_checkpoints", "**/__pycache__"]
 
 execute:
-  # force: the cache does not notice a changed MGVN_BUDGET. Sphinx still executes only
-  # the pages it re-reads, so build with --all (scripts/build_book.sh does) after a
-  # change of budget or of the library.
-  execute_notebooks: force
+  # cache: executed notebooks are kept in _build/.jupyter_cache/<budget>-<digest>, one
+  # folder per budget and per digest of mgvn/, results/ and the requirements (set by
+  # book/_ext/mgvn_book.py, which also executes the stale notebooks two at a time before
+  # Sphinx reads them). A changed budget or library is a new folder: every page executes
+  # and is re-read; a changed chapter executes alone.
+  execute_notebooks: cache
   timeout: 1800
   allow_errors: false
   stderr_output: show

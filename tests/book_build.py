@@ -9,6 +9,12 @@
   which test run built it, so a second process of the same run reuses it, and a
   later run builds afresh (chapters and library may have changed).
 
+Every page is re-read (``--all``), but executed chapters come from the build's
+jupyter-cache folder, ``<output>/_build/.jupyter_cache/smoke-<digest>``, keyed by the
+budget and a digest of the library (``book/_ext/mgvn_book.py``): a run after a change of
+the library, the stored results or a chapter's code executes what changed, and a run
+with nothing changed executes nothing. Outputs of another budget are never reused.
+
 The build goes to ``build/book-smoke/`` at the repository root (git-ignored), not to
 ``book/_build``, so a user's ``book`` budget build is left alone. Set
 ``MGVN_BOOK_TEST_DIR`` to build elsewhere. The vendored JavaScript

@@ -65,3 +65,48 @@ def test_chapter1_exercises_have_dropdown_solutions(html):
     assert page.count('class="admonition exercise') >= 3 or page.count("exercise") >= 3
     assert "dropdown" in page and "Solution to" in page
     assert "Traceback" not in page
+
+
+def _book_extension():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "book" / "_ext" / "mgvn_book.py"
+    spec = importlib.util.spec_from_file_location("mgvn_book_ext", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_execution_cache_is_keyed_by_budget(monkeypatch):
+    ext = _book_extension()
+    monkeypatch.setenv("MGVN_BUDGET", "smoke")
+    smoke = ext.cache_key()
+    monkeypatch.setenv("MGVN_BUDGET", "book")
+    book = ext.cache_key()
+    assert smoke.startswith("smoke-") and book.startswith("book-")
+    assert smoke.split("-", 1)[1] == book.split("-", 1)[1]  # the same library
+
+
+def test_the_execution_cache_is_keyed_by_the_library(tmp_path):
+    ext = _book_extension()
+    (tmp_path / "mgvn").mkdir()
+    source = tmp_path / "mgvn" / "a3c.py"
+    source.write_text("GAMMA = 0.99\n")
+    before = ext.library_digest(tmp_path)
+    (tmp_path / "mgvn" / "__pycache__").mkdir()
+    (tmp_path / "mgvn" / "__pycache__" / "a3c.cpython-311.pyc").write_bytes(b"\0")
+    assert ext.library_digest(tmp_path) == before  # byte code is not the library
+    source.write_text("GAMMA = 0.9\n")
+    assert ext.library_digest(tmp_path) != before
+    source.write_text("GAMMA = 0.99\n")
+    (tmp_path / "results").mkdir()
+    (tmp_path / "results" / "run.json").write_text("{}")
+    assert ext.library_digest(tmp_path) != before  # stored results count too
+
+
+def test_the_build_used_the_keyed_cache(html):
+    cache = html.parent / ".jupyter_cache"
+    folders = [p.name for p in cache.iterdir() if p.is_dir()]
+    assert any(name.startswith("smoke-") for name in folders), folders
+    assert not any(name.startswith(("book-", "full-")) for name in folders), folders
