@@ -536,6 +536,21 @@ def _load(folder: Path) -> list[dict]:
     return [read_result(p) for p in sorted(folder.glob("*.json"))] if folder.is_dir() else []
 
 
+def judge_runs(fig6: Sequence[dict] = (), fig7: Sequence[dict] = (), fig8: Sequence[dict] = (),
+               metric: str = "mean") -> list[dict]:
+    """Every claim, C1-C8, judged from result dicts already loaded (see :func:`judge` for the records)."""
+    if metric not in ("mean", "final"):
+        raise ValueError(f"metric must be 'mean' or 'final', got {metric!r}")
+    cells: dict[str, list[Cell]] = {}
+    cells.update(fig6_cells(fig6, metric))
+    cells.update(fig7_claim_cells(fig7, metric))
+    cells.update(fig8_claim_cells(fig8))
+    out = []
+    for claim in TEXTS:
+        out += judge_claim(claim, cells.get(claim, []))
+    return out
+
+
 def judge(results_root: str | Path | None = None, metric: str = "mean",
           folders: dict[str, str] | None = None) -> list[dict]:
     """Every claim, C1-C8, judged from the stored grids under ``results_root`` (default: the committed
@@ -552,20 +567,11 @@ def judge(results_root: str | Path | None = None, metric: str = "mean",
     """
     from .experiments import RESULTS_DIR
 
-    if metric not in ("mean", "final"):
-        raise ValueError(f"metric must be 'mean' or 'final', got {metric!r}")
     root = Path(RESULTS_DIR if results_root is None else results_root)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no such results folder")
     names = {"fig6": "fig6", "fig7": "fig7", "fig8": "fig8", **(folders or {})}
-    cells: dict[str, list[Cell]] = {}
-    cells.update(fig6_cells(_load(root / names["fig6"]), metric))
-    cells.update(fig7_claim_cells(_load(root / names["fig7"]), metric))
-    cells.update(fig8_claim_cells(_load(root / names["fig8"])))
-    out = []
-    for claim in TEXTS:
-        out += judge_claim(claim, cells.get(claim, []))
-    return out
+    return judge_runs(*(_load(root / names[f]) for f in ("fig6", "fig7", "fig8")), metric=metric)
 
 
 def claim_rows(records: Sequence[dict]) -> list[dict]:
@@ -588,11 +594,21 @@ def verdict_label(rec: dict) -> str:
     return v
 
 
-def format_table(records: Sequence[dict], level: str = "claim") -> str:
-    """A markdown table of the records of ``level`` (``claim``, ``cell`` or ``all``)."""
-    rows = [r for r in records if level == "all" or r["level"] == level]
-    head = ("| claim | cell | estimate (% of oracle) | 95% interval | P(improvement) | seeds | verdict |\n"
-            "|---|---|---|---|---|---|---|")
+def select(records: Sequence[dict], claims: Sequence[str] | str | None = None, level: str = "claim") -> list[dict]:
+    """The records of ``claims`` (ids or a prefix such as ``"C8"``; all if ``None``) at ``level``
+    (``claim``, ``cell`` or ``all``)."""
+    if isinstance(claims, str):
+        claims = [c for c in TEXTS if c.startswith(claims)]
+    return [r for r in records if (level == "all" or r["level"] == level) and (claims is None or r["claim"] in claims)]
+
+
+def format_table(records: Sequence[dict], level: str = "claim", claims: Sequence[str] | str | None = None,
+                 text: bool = False) -> str:
+    """A markdown table of the records of ``claims`` at ``level`` (see :func:`select`); ``text`` adds the
+    paper's claim in words."""
+    rows = select(records, claims, level)
+    head = ("| claim | " + ("the paper says | " if text else "") + "cell | estimate (% of oracle) | 95% interval "
+            "| P(improvement) | seeds | verdict |\n|---|" + ("---|" if text else "") + "---|---|---|---|---|---|")
     lines = [head]
     for r in rows:
         ci = "n/a" if math.isnan(r["low"]) else f"[{_pct(r['low'])}, {_pct(r['high'])}]"
@@ -601,7 +617,23 @@ def format_table(records: Sequence[dict], level: str = "claim") -> str:
         v = verdict_label(r)
         if r["verdict"] == "inconclusive" and r["seeds_to_resolve"]:
             v += f"; {r['seeds_to_resolve']} seeds would decide it"
-        lines.append(f"| {r['claim']} | {r['cell']} | {_pct(r['estimate'])} | {ci} | {poi} | {r['seeds']} | {v} |")
+        words = f"{r['text']} | " if text else ""
+        lines.append(f"| {r['claim']} | {words}{r['cell']} | {_pct(r['estimate'])} | {ci} | {poi} | {r['seeds']} "
+                     f"| **{v}** |")
+    return "\n".join(lines)
+
+
+def compare_verdicts(columns: dict[str, Sequence[dict]], claims: Sequence[str] | str | None = None) -> str:
+    """A markdown table of the claims' verdicts side by side: ``columns`` maps a heading to records."""
+    names = list(columns)
+    by = {n: {r["claim"]: r for r in select(recs, claims)} for n, recs in columns.items()}
+    ids = [c for c in TEXTS if all(c in by[n] for n in names)]
+    lines = ["| claim | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for c in ids:
+        lines.append(f"| {c} | " + " | ".join(
+            f"{verdict_label(by[n][c])} ({_pct(by[n][c]['estimate'])}"
+            + ("" if math.isnan(by[n][c]["low"]) else f", [{_pct(by[n][c]['low'])}, {_pct(by[n][c]['high'])}]")
+            + ")" for n in names) + " |")
     return "\n".join(lines)
 
 

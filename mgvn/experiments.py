@@ -63,6 +63,35 @@ def load_results(out_dir: str | Path) -> list[dict]:
     return [read_result(p) for p in sorted(Path(out_dir).glob("*.json"))]
 
 
+def _run_cell(result: dict) -> tuple[str, str]:
+    """A stored run's row and column in :func:`seeds_table`: (cell, method or model)."""
+    c = result.get("config", {})
+    if c.get("rooms") is not None and c.get("method", "").startswith("gen-"):
+        return f"{int(c['rooms'])} rooms", FIG8_LABELS.get(c["method"], c["method"])
+    if c.get("scenes"):
+        return f"{len(c['scenes'])} scene{'s' * (len(c['scenes']) > 1)}, {c['num_goals']} goals", fig7_label(result)
+    return f"{c.get('scene')} {c.get('num_goals')} goals", str(c.get("method"))
+
+
+def seeds_table(results: Sequence[dict]) -> str:
+    """The stored runs as a markdown table of cells by methods, each entry the seeds stored
+    (``0-2`` for seeds 0, 1 and 2; ``—`` for none)."""
+    seeds: dict = {}
+    for r in results:
+        row, col = _run_cell(r)
+        seeds.setdefault(row, {}).setdefault(col, set()).add(int(r.get("config", {}).get("seed", r.get("seed", 0))))
+    cols = sorted({c for v in seeds.values() for c in v}, key=lambda c: (len(c), c))
+
+    def span(s):
+        s = sorted(s)
+        return f"{s[0]}-{s[-1]}" if len(s) > 2 and s == list(range(s[0], s[-1] + 1)) else ", ".join(map(str, s))
+
+    lines = ["| cell | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+    lines += [f"| {row} | " + " | ".join(span(seeds[row][c]) if c in seeds[row] else "—" for c in cols) + " |"
+              for row in sorted(seeds, key=lambda x: (len(x.split()[0]) if x[0].isdigit() else 0, x))]
+    return "\n".join(lines) if seeds else "No stored runs."
+
+
 def complete_curve(result: dict) -> np.ndarray:
     """A stored run's curve without a last, partly filled 2000-frame window.
 
@@ -649,3 +678,18 @@ def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
                     "random": float(np.mean([e["random"]["success_rate"] for e in evs])),
                     "oracle": float(np.mean([e["oracle"]["success_rate"] for e in evs]))}
     return out
+
+
+def fig8_training_scores(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
+    """``(rooms, method) -> (mean, std, n)`` over seeds of the score in the run's own training rooms, as a
+    fraction of the oracle's (episodes per 2000 frames, ``final_eval``), and ``"random"`` likewise: what
+    :mod:`mgvn.claims` reads to decide whether a Fig. 8 model learned the task it trained on."""
+    groups: dict = {}
+    for r in results:
+        if not r.get("held_out_eval"):
+            continue
+        ev, key = r["final_eval"], (int(r["config"]["rooms"]), r["config"]["method"])
+        oracle = max(float(ev["oracle"]["episodes_per_2000_frames"]), 1e-9)
+        groups.setdefault(key, []).append(float(ev[policy]["episodes_per_2000_frames"]) / oracle)
+        groups.setdefault((key[0], "random"), []).append(float(ev["random"]["episodes_per_2000_frames"]) / oracle)
+    return {k: (float(np.mean(v)), _std(v), len(v)) for k, v in groups.items()}

@@ -206,6 +206,7 @@ def _fig8(rooms, method, seed, held_out, train_fraction, random=0.13):
     return {"name": f"rooms{rooms}_5goals_{method}_seed{seed}", "config": {"rooms": rooms, "method": method, "seed": seed},
             "seed": seed, "wall_time_s": 300.0,
             "final_eval": {"sampling": {"episodes_per_2000_frames": 100.0 * train_fraction},
+                           "random": {"episodes_per_2000_frames": 1.0},
                            "oracle": {"episodes_per_2000_frames": 100.0}},
             "held_out_eval": {"sampling": {"success_rate": held_out}, "random": {"success_rate": random},
                               "oracle": {"success_rate": 1.0}}}
@@ -265,3 +266,34 @@ def test_the_claims_command_prints_every_claim(capsys):
     rows = json.loads(capsys.readouterr().out)
     assert {r["verdict"] for r in rows} <= set(claims.VERDICTS)
     assert main(["claims", "--results", "/no/such/folder"]) == 2
+
+
+def test_tables_and_the_interval_figure_show_every_record():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mgvn.experiments import seeds_table
+    from mgvn.viz import claim_intervals
+
+    rs = [_fig6("Bathroom", 2, m, s, lvl + s) for m, lvl in (("a3c", 40), ("invdm", 90)) for s in range(3)]
+    rs.append(_fig6("Bathroom", 2, "invdm", 3, 91))
+    table = seeds_table(rs)
+    assert "| cell | a3c | invdm |" in table and "| Bathroom 2 goals | 0-2 | 0-3 |" in table
+    rec = claims.judge_runs(fig6=rs)
+    md = claims.format_table(rec, level="all", claims="C1")
+    assert md.count("\n") == 3 and "| C1 | Bathroom 2 goals |" in md and "**reproduced" in md
+    side = claims.compare_verdicts({"a": rec, "b": rec}, claims=["C1", "C4"])
+    assert side.splitlines()[0] == "| claim | a | b |" and side.count("| C1 |") == 1 and "| C4 |" in side
+    fig = claim_intervals(claims.select(rec, "C1", level="all"))
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["C1 Bathroom 2 goals", "C1"]
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["reproduced"]
+
+
+def test_fig8_training_scores_are_fractions_of_the_oracle_in_the_training_rooms():
+    from mgvn.experiments import fig8_training_scores
+
+    rs = [_fig8(4, "gen-a3c", s, 0.14, frac) for s, frac in enumerate((0.2, 0.4))]
+    scores = fig8_training_scores(rs)
+    assert scores[(4, "gen-a3c")] == (pytest.approx(0.3), pytest.approx(np.std([0.2, 0.4], ddof=1)), 2)
+    assert scores[(4, "random")][0] == pytest.approx(0.01)

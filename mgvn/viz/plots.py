@@ -2,7 +2,9 @@
 
 - :func:`learning_curves`: mean ± std bands in the paper's metric (episodes per 2000 frames);
 - :func:`top_down`: a room from above with goals, a start and episode paths;
-- :func:`view_gallery`: a grid of first-person views.
+- :func:`view_gallery`: a grid of first-person views;
+- :func:`claim_intervals`: the claims' estimates with their 95% intervals, coloured by verdict
+  (:mod:`mgvn.claims`).
 
 Colours per agent are :data:`AGENT_COLORS`, shared with the 3D scenes and the explorer.
 """
@@ -17,7 +19,7 @@ import numpy as np
 from ..scenes.spec import CELL
 
 __all__ = ["STYLE", "style", "agent_color", "learning_curves", "health_traces", "top_down", "view_gallery", "AGENT_COLORS",
-           "GOAL_COLOR"]
+           "GOAL_COLOR", "claim_intervals", "VERDICT_COLORS"]
 
 # One colour per kind of agent, the same here, in the 3D scenes and in the explorer.
 AGENT_COLORS = {"random": (0.90, 0.33, 0.10), "oracle": (0.13, 0.47, 0.90), "trained": (0.20, 0.70, 0.25),
@@ -267,5 +269,55 @@ def view_gallery(images: np.ndarray | Sequence[np.ndarray], titles: Sequence[str
                     ax.set_title(titles[k], fontsize=8)
         if suptitle:
             fig.suptitle(suptitle)
+        fig.tight_layout()
+    return fig
+
+
+VERDICT_COLORS = {"reproduced": (0.13, 0.60, 0.25), "contradicted": (0.80, 0.15, 0.15),
+                  "equivalent": (0.15, 0.40, 0.85), "inconclusive": (0.55, 0.55, 0.55),
+                  "untestable": (0.80, 0.80, 0.80)}
+
+
+def claim_intervals(records: Sequence[Mapping], ax=None, title: str | None = None, label_width: int = 38):
+    """Each record of :func:`mgvn.claims.judge` as its estimate (dot) and 95% interval (bar), one row a record,
+    in % of the oracle, coloured by verdict; the shaded band is the practical margin around zero.
+
+    An untestable record is drawn hollow (its numbers do not judge the claim); one with no interval
+    (a single seed, or a claim with no testable cell) is a dot alone or left blank. Returns the figure.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    rows = list(records)
+    with style():
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(8.5, 0.32 * len(rows) + 1.2))
+        else:
+            fig = ax.figure
+        margin = max((float(r.get("margin", 0.05)) for r in rows), default=0.05)
+        ax.axvspan(-100 * margin, 100 * margin, color=(0.9, 0.9, 0.95), zorder=0)
+        ax.axvline(0, color="k", lw=0.8, zorder=1)
+        for i, r in enumerate(rows):
+            y = len(rows) - 1 - i
+            c = VERDICT_COLORS.get(r["verdict"], (0.5, 0.5, 0.5))
+            est, lo, hi = (100 * float("nan" if r[k] is None else r[k]) for k in ("estimate", "low", "high"))
+            if np.isfinite(lo) and np.isfinite(hi):
+                ax.plot([lo, hi], [y, y], color=c, lw=2.2, zorder=2)
+            if np.isfinite(est):
+                hollow = r["verdict"] == "untestable"
+                ax.plot([est], [y], "o", color=c, mfc="white" if hollow else c, ms=6, zorder=3)
+            elif not np.isfinite(lo):
+                ax.annotate(r["verdict"], (0, y), xytext=(4, 0), textcoords="offset points", va="center",
+                            fontsize=8, color=(0.35, 0.35, 0.35))
+        labels = [(f"{r['claim']} {r['cell']}" if r["cell"] != "all" else r["claim"]) for r in rows]
+        ax.set_yticks(range(len(rows))[::-1])
+        ax.set_yticklabels([t if len(t) <= label_width else t[:label_width - 1] + "…" for t in labels], fontsize=8)
+        ax.set_xlabel("difference, % of the oracle (Fig. 8: points of success)")
+        ax.grid(axis="y", alpha=0)
+        present = [v for v in VERDICT_COLORS if any(r["verdict"] == v for r in rows)]
+        ax.legend([Line2D([], [], color=VERDICT_COLORS[v], marker="o", lw=2) for v in present], present,
+                  loc="lower right", fontsize=8, frameon=True)
+        if title:
+            ax.set_title(title)
         fig.tight_layout()
     return fig
