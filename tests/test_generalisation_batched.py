@@ -94,9 +94,10 @@ def test_act_and_the_batched_unroll_are_step_and_unroll(variant):
             torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-6)
 
 
-@pytest.mark.parametrize("method", ["gen-a3c", "gen-a3c+loop+mapper", "gen-a3c+invdm"])
+@pytest.mark.parametrize("method", ["gen-a3c", "gen-a3c+loop+mapper", "gen-a3c+invdm", "gen-a3c+mapper:joint"])
 def test_one_rollout_and_update_of_each_learner_agree(tiny_rooms, method):
-    cfg = GeneralisationConfig(method=method, rooms=2, envs=4, num_goals=2, t_max=6)
+    method, _, aux_update = method.partition(":")
+    cfg = GeneralisationConfig(method=method, rooms=2, envs=4, num_goals=2, t_max=6, aux_update=aux_update or "alternate")
     scene_set, feats, goals = room_set(cfg, tiny_rooms)
     out = {}
     for name, rollout, memory in (("stepwise", gtrain._rollout, lambda: Episodes(cfg.envs)),
@@ -110,10 +111,14 @@ def test_one_rollout_and_update_of_each_learner_agree(tiny_rooms, method):
         gen = torch.Generator().manual_seed(0)
         for _ in range(3):  # three rollouts: the last starts mid-episode with a carried state
             r, state, prev, starts = rollout(net, env, feats, env.goals, state, prev, starts, episodes, gen, cfg)
-        optimizers, square_avg = gtrain._optimizers(cfg, net)
         rng = np.random.default_rng(3)
-        stats = (gtrain.update_batched(net, cfg, r, feats, episodes, optimizers, rng, env.goals) if name == "batched"
-                 else gtrain.update(net, cfg, r, feats, episodes, optimizers, rng))
+        if name == "batched":  # as train() runs it: parameters, statistics and gradients each one flat tensor
+            optimizers, square_avg = gtrain._optimizers(cfg, net, flat=True)
+            flat = tuple(gtrain.FlatGradients(list(net.parameters())) for _ in range(2))
+            stats = gtrain.update_batched(net, cfg, r, feats, episodes, optimizers, rng, env.goals, flat)
+        else:
+            optimizers, square_avg = gtrain._optimizers(cfg, net)
+            stats = gtrain.update(net, cfg, r, feats, episodes, optimizers, rng)
         out[name] = r, stats, [p.detach().clone() for p in net.parameters()], copy.deepcopy(square_avg)
     (ra, sa, pa, va), (rb, sb, pb, vb) = out["stepwise"], out["batched"]
     for k in ("states", "goals", "actions", "prev_actions", "rewards", "dones", "reset", "loop_labels"):
@@ -121,8 +126,8 @@ def test_one_rollout_and_update_of_each_learner_agree(tiny_rooms, method):
     torch.testing.assert_close(rb["bootstrap"], ra["bootstrap"], rtol=1e-5, atol=1e-6)
     assert rb["reached"] == ra["reached"] and (rb["per_room"] == ra["per_room"]).all()
     assert sa.keys() == sb.keys()
-    for k in sa:
-        assert sb[k] == pytest.approx(sa[k], rel=1e-4, abs=1e-6), k
+    for k in sa:  # the norms are float32 sums of ~4.7M squares, in another order
+        assert sb[k] == pytest.approx(sa[k], rel=5e-4 if k.endswith("grad_norm") else 1e-4, abs=1e-6), k
     for x, y in zip(pa + va[0] + va[1], pb + vb[0] + vb[1]):
         torch.testing.assert_close(y, x, rtol=1e-4, atol=1e-6)
 

@@ -35,6 +35,7 @@ from ..a3c import A3CConfig, SharedRMSprop, a3c_losses, n_step_returns, sample_r
 from ..envs import MultiSceneNavigation, SceneSet
 from ..evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes
 from ..features import BACKBONES, scene_features
+from ..flatparams import flatten_parameters_, views_like
 from ..invdm import invdm_batch, invdm_loss
 from ..runs import Progress, TrainResult, resume_from, record_episodes, save_checkpoint, threads_for
 from ..scenes.graph import SceneGraph, load_scene
@@ -314,8 +315,13 @@ def update(net, cfg, r, feats, episodes, optimizers, rng) -> dict:
     return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng)
 
 
-def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng) -> dict:
-    """The losses of one rollout from the network's outputs over it, and the RMSProp step(s)."""
+def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips=None) -> dict:
+    """The losses of one rollout from the network's outputs over it, and the RMSProp step(s).
+
+    ``clips``: the A3C (or joint) and the auxiliary gradients' :func:`_clipped_grads` (default) or
+    :meth:`FlatGradients.clipped`.
+    """
+    clip_a3c, clip_aux = clips or (_clipped_grads, _clipped_grads)
     returns = n_step_returns(r["rewards"], r["dones"], r["bootstrap"], cfg.gamma)  # Eq. 1
     pl, vl, en = a3c_losses(logits, values, r["actions"], returns)  # Eq. 2-4
     n = r["actions"].numel()
@@ -328,12 +334,12 @@ def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers,
     # read-separate-update); "joint" sums them into one step instead
     # (book: How we read the paper, read-alternate-update).
     if aux is None or cfg.aux_update == "joint":
-        grads, stats["grad_norm"] = _clipped_grads(a3c if aux is None else a3c + cfg.aux_lr_scale * aux, params,
-                                                   cfg.max_grad_norm)
+        grads, stats["grad_norm"] = clip_a3c(a3c if aux is None else a3c + cfg.aux_lr_scale * aux, params,
+                                             cfg.max_grad_norm)
         optimizers[0].step(grads)
     else:
-        grads, stats["grad_norm"] = _clipped_grads(a3c, params, cfg.max_grad_norm, retain_graph=True)
-        aux_grads, stats["aux_grad_norm"] = _clipped_grads(aux, params, cfg.max_grad_norm)
+        grads, stats["grad_norm"] = clip_a3c(a3c, params, cfg.max_grad_norm, retain_graph=True)
+        aux_grads, stats["aux_grad_norm"] = clip_aux(aux, params, cfg.max_grad_norm)
         optimizers[0].step(grads)
         optimizers[1].step(aux_grads)
     stats.update(loss=float(a3c.detach()), policy_loss=float(pl.detach()) / n, value_loss=float(vl.detach()) / n,
@@ -406,21 +412,61 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
     return r, state, prev_action, starts
 
 
-def update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global) -> dict:
+def update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global, flat_grads=None) -> dict:
     """:func:`update` with :meth:`GeneralisationNet.unroll_batched`: the same losses (Eq. 1-7) and steps.
 
     The targets' half of the pair layer is taken once per target (``goals_global: (G,)`` state
-    ids) and gathered for the rollout's ``goal_slots``.
+    ids) and gathered for the rollout's ``goal_slots``. ``flat_grads``: two :class:`FlatGradients`
+    (the A3C step's, the auxiliary step's) for a network made flat by :func:`_optimizers`.
     """
     g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])[r["goal_slots"]]  # (T, B, 512)
     logits, values, loop_logits, _ = net.unroll_batched(feats[r["states"]], g_proj, r["prev_actions"],
                                                         r["start_state"], r["reset"])
-    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng)
+    clips = None if flat_grads is None else tuple(g.clipped for g in flat_grads)
+    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips)
 
 
-def _optimizers(cfg, net, square_avg=None):
+class FlatGradients:
+    """A loss's gradients written into one flat tensor, in parameter order (:mod:`mgvn.flatparams`).
+
+    With the parameters and RMSProp statistics flat too (:func:`_optimizers` ``flat=True``), the
+    norm, the clip and each line of :class:`~mgvn.a3c.SharedRMSprop` are one kernel each instead
+    of one per parameter tensor. A parameter the loss does not reach gets a zero gradient where
+    :func:`_clipped_grads` gives ``None`` and the step skips it: the same step, since which
+    parameters a loss reaches is fixed by the model, so that part's statistics stay zero and
+    ``lr * 0 / (sqrt(0) + eps)`` moves nothing.
+    """
+
+    def __init__(self, params: list):
+        self.flat = torch.zeros(sum(p.numel() for p in params))
+        self.views = views_like(self.flat, params)
+        self._zeros: dict[int, torch.Tensor] = {}
+
+    def clipped(self, loss: torch.Tensor, params: list, max_norm: float, retain_graph: bool = False):
+        """As :func:`_clipped_grads`: the gradients (views of :attr:`flat`), clipped to ``max_norm``; their norm."""
+        grads = torch.autograd.grad(loss, params, retain_graph=retain_graph, allow_unused=True)
+        pieces = [g.reshape(-1) if g is not None else self._zeros.setdefault(i, torch.zeros(p.numel()))
+                  for i, (p, g) in enumerate(zip(params, grads))]
+        torch.cat(pieces, out=self.flat)
+        norm = float(torch.linalg.vector_norm(self.flat))
+        scale = min(1.0, max_norm / (norm + 1e-6))
+        if scale < 1.0:
+            self.flat.mul_(scale)
+        return self.views, norm
+
+
+def _optimizers(cfg, net, square_avg=None, flat: bool = False):
+    """The A3C step's and the auxiliary step's RMSProp, each with statistics of its own; and those statistics.
+
+    ``flat``: the network's parameters and both statistics become views of one tensor each
+    (:func:`mgvn.flatparams.flatten_parameters_`), for :class:`FlatGradients`.
+    """
+    if flat:
+        flatten_parameters_(net)
     params = list(net.parameters())
-    sq = square_avg or ([torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params])
+    n = sum(p.numel() for p in params)
+    sq = square_avg or ((views_like(torch.zeros(n), params), views_like(torch.zeros(n), params)) if flat else
+                        ([torch.zeros_like(p) for p in params], [torch.zeros_like(p) for p in params]))
     return (SharedRMSprop(params, sq[0], cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps),
             SharedRMSprop(params, sq[1], cfg.aux_lr_scale * cfg.lr, cfg.rmsprop_alpha, cfg.rmsprop_eps)), sq
 
@@ -446,7 +492,8 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
     env = MultiSceneNavigation(scene_set, goals, cfg.envs, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps)
     goals_global = env.goals
     net = network(cfg)
-    optimizers, square_avg = _optimizers(cfg, net)
+    optimizers, square_avg = _optimizers(cfg, net, flat=batched)
+    flat_grads = (FlatGradients(list(net.parameters())), FlatGradients(list(net.parameters()))) if batched else None
     frames, curve, scene_curves, stats, prior_wall = 0, [], [[] for _ in range(scene_set.num_scenes)], {}, 0.0
     ckpt = Path(checkpoint) if checkpoint else None
     d = resume_from(ckpt, cfg)
@@ -479,7 +526,7 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
                                                 gen, cfg)
         state = type(state)(*(None if x is None else x.detach() for x in state))
         if batched:
-            s = update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global)
+            s = update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global, flat_grads)
         else:
             s = update(net, cfg, r, feats, episodes, optimizers, rng)
         n = r["actions"].numel()
