@@ -14,6 +14,13 @@ steps:
    (Eq. 5) on the rollout's consecutive views: a second RMSProp step with statistics of
    its own (the "alternate" update, :data:`AUX_UPDATES`).
 
+:func:`train` runs these equations batched (the default, :data:`IMPLEMENTATIONS`): the targets' half of
+the first pair layer once per rollout for every target, every layer but the LSTMs' recurrences once
+over the rollout's ``T * B`` rows (:meth:`GeneralisationNet.unroll_batched`), the loop labels from one
+table (:class:`EpisodeBuffer`), and parameters, statistics and gradients each one flat tensor
+(:class:`FlatGradients`). ``implementation="stepwise"`` is the same learner step by step, as the stored
+Fig. 8 grid ran it; the two differ in the order of float sums only (``benchmarks/bench_gen_learner.py``).
+
 The rooms (:func:`training_rooms`, :func:`held_out_rooms`) and the test metric, the success rate
 of episodes from random starts capped at :data:`TEST_MAX_STEPS` actions, are Fig. 8's
 (Sec. V-D).
