@@ -127,8 +127,9 @@ def main(argv=None) -> int:
     a.frames = a.frames or (200_000 if a.learning else 20_000)
     a.seed = (11 if a.learning else 0) if a.seed is None else a.seed
     payload = learning(a) if a.learning else speed(a)
-    payload.update(command="python " + " ".join([str(Path(sys.argv[0]).relative_to(ROOT) if Path(sys.argv[0]).is_absolute()
-                                                     else sys.argv[0]), *(argv if argv is not None else sys.argv[1:])]),
+    script = Path(sys.argv[0]).resolve()
+    script = script.relative_to(ROOT) if script.is_relative_to(ROOT) else script
+    payload.update(command=" ".join(["python", str(script), *(argv if argv is not None else sys.argv[1:])]),
                    torch_threads=torch.get_num_threads(), learner_files_modified=_learner_files_modified(),
                    provenance=provenance())
     out = Path(a.out or ROOT / "benchmarks" / "results" / ("gen-learner-learning.json" if a.learning

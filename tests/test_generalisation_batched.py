@@ -97,7 +97,8 @@ def test_act_and_the_batched_unroll_are_step_and_unroll(variant):
 @pytest.mark.parametrize("method", ["gen-a3c", "gen-a3c+loop+mapper", "gen-a3c+invdm", "gen-a3c+mapper:joint"])
 def test_one_rollout_and_update_of_each_learner_agree(tiny_rooms, method):
     method, _, aux_update = method.partition(":")
-    cfg = GeneralisationConfig(method=method, rooms=2, envs=4, num_goals=2, t_max=6, aux_update=aux_update or "alternate")
+    cfg = GeneralisationConfig(method=method, rooms=2, envs=4, num_goals=2, t_max=6,
+                               aux_update=aux_update or "alternate")
     scene_set, feats, goals = room_set(cfg, tiny_rooms)
     out = {}
     for name, rollout, memory in (("stepwise", gtrain._rollout, lambda: Episodes(cfg.envs)),
