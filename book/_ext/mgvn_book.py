@@ -42,6 +42,7 @@ A notebook that fails stops the build with its traceback when
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.util
 import json
@@ -50,6 +51,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -147,7 +149,9 @@ def _execute(task):
     from jupyter_cache.executors.utils import single_nb_execution
 
     docname, nb, cwd, timeout, allow_errors = task
-    result = single_nb_execution(nb, cwd=cwd, allow_errors=allow_errors, timeout=timeout, meta_override=True)
+    with (tempfile.TemporaryDirectory() if cwd is None else contextlib.nullcontext(cwd)) as where:
+        result = single_nb_execution(nb, cwd=where, allow_errors=allow_errors, timeout=timeout,
+                                     meta_override=True)
     return docname, nb, result.time, result.exc_string if result.err is not None else None
 
 
@@ -200,8 +204,8 @@ def _pre_execute(app, env, docnames):
         runtimes = {}
     stale.sort(key=lambda s: -runtimes.get(s[0], 0.0))  # the longest first
     paths = {docname: path for docname, path, *_ in stale}
-    tasks = [(docname, nb, str(path.parent), config.execution_timeout, config.execution_allow_errors)
-             for docname, path, nb, _, config in stale]
+    tasks = [(docname, nb, None if config.execution_in_temp else str(path.parent), config.execution_timeout,
+              config.execution_allow_errors) for docname, path, nb, _, config in stale]
     read_fmt = {docname: fmt for docname, _, _, fmt, _ in stale}
     logger.info(f"mgvn_book: executing {len(tasks)} notebook(s), {min(jobs, len(tasks))} at a time")
     start, failed = time.time(), []
