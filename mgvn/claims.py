@@ -357,20 +357,19 @@ def judge_claim(claim: str, cells: Sequence[Cell], margin: float = MARGIN) -> li
 
 
 def _aggregate_seeds_to_resolve(cells: Sequence[Cell], kind: str, margin: float) -> int | None:
-    """Seeds per method at which the mean over ``cells`` would be decided (normal interval, observed spreads)."""
+    """Seeds per method at which the mean over ``cells`` would be decided: its t-interval (the mean's
+    terms, Welch-Satterthwaite) at the observed means and spreads; more than the seeds stored."""
     coef: dict = {}
     groups = {}
     for c in cells:
         for co, g in c.terms:
             coef[g.key] = coef.get(g.key, 0.0) + co / len(cells)
             groups[g.key] = g
-    d = sum(coef[k] * float(np.mean(g.values)) for k, g in groups.items())
-    var1 = sum(coef[k] ** 2 * float(np.var(g.values, ddof=1)) for k, g in groups.items())
-    from scipy import stats
-
-    z = float(stats.norm.ppf(0.5 + LEVEL / 2))
-    for n in range(2, MAX_SEEDS + 1):
-        if _resolves(kind, d, z * math.sqrt(var1 / n), margin):
+    terms = [(co, groups[k]) for k, co in coef.items()]
+    d = sum(co * float(np.mean(g.values)) for co, g in terms)
+    for n in range(min(g.n for g in groups.values()) + 1, MAX_SEEDS + 1):
+        se, df = _se_df(terms, n)
+        if _resolves(kind, d, _t_quantile(df) * se, margin):
             return n
     return None
 
