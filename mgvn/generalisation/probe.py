@@ -30,7 +30,7 @@ import numpy as np
 from ..scenes.graph import SceneGraph
 
 __all__ = ["LAMBDAS", "r2_scores", "ridge_path", "ridge_fit_predict", "fit_probe", "split_states", "pose_labels", "pose_probe",
-           "distance_pairs", "distance_probe", "random_backbone_features", "pixel_features", "probe_report"]
+           "distance_pairs", "principal_axes", "distance_probe", "random_backbone_features", "pixel_features", "probe_report"]
 
 LAMBDAS = 10.0 ** np.arange(-1, 7)
 """Ridge strengths tried (on standardised features), the best on the validation states kept."""
@@ -155,6 +155,24 @@ def distance_pairs(feats: np.ndarray, scene: SceneGraph, targets: Sequence[int],
     return s[ok], t[ok], d[ok], np.flatnonzero(ok)
 
 
+_AXES: dict = {}
+
+
+def principal_axes(F: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The mean ``(D,)`` and the top ``k`` principal axes ``(D, k)`` of the rows of ``F`` (memoised on its bytes)."""
+    import hashlib
+
+    key = (hashlib.sha1(np.ascontiguousarray(F).tobytes()).hexdigest(), F.shape, k)
+    if key not in _AXES:
+        mu = F.mean(0)
+        Fc = F - mu
+        _, U = np.linalg.eigh(Fc.T @ Fc)  # ascending variance
+        if len(_AXES) >= 4:
+            _AXES.clear()
+        _AXES[key] = (mu, U[:, ::-1][:, :k].copy())
+    return _AXES[key]
+
+
 def distance_probe(feats: Sequence[np.ndarray], scenes: Sequence[SceneGraph], targets: Sequence[Sequence[int]],
                    pair: str = "concat", seed: int = 0, shuffle_labels: bool = False, test_fraction: float = 0.25,
                    test_rooms: tuple | None = None, components: int | None = 256) -> dict:
@@ -178,11 +196,7 @@ def distance_probe(feats: Sequence[np.ndarray], scenes: Sequence[SceneGraph], ta
     feats = [np.asarray(f, dtype=np.float64) for f in feats]
     extra = [] if test_rooms is None else [np.asarray(f, dtype=np.float64) for f in test_rooms[0]]
     if components is not None:
-        F = np.concatenate([f[fit] for f, (fit, _) in zip(feats, splits)])
-        mu = F.mean(0)
-        Fc = F - mu
-        ev, U = np.linalg.eigh(Fc.T @ Fc)  # the principal axes, largest variance last
-        V = U[:, ::-1][:, :components]
+        mu, V = principal_axes(np.concatenate([f[fit] for f, (fit, _) in zip(feats, splits)]), components)
         feats = [(f - mu) @ V for f in feats]
         extra = [(f - mu) @ V for f in extra]
 

@@ -10,6 +10,8 @@ its final checkpoint and adds ``controls`` (:func:`mgvn.generalisation.controls.
 the test protocol in the training and the held-out rooms, with the random walk, shuffled targets
 and the action-frequency walk; and the policy's entropy on those episodes) to the same JSON.
 SEED defaults to 20 (``SEED=21`` in the environment changes it); seeds 0-4 are the grids'.
+``final_eval`` in the training rooms runs ``EVAL_FRAMES`` frames (default 4,000, the grid's 20,000
+cost more than a short run's training); its oracle and random rates are the stored grid's too.
 """
 import dataclasses
 import json
@@ -46,7 +48,8 @@ def main():
     cfg = GeneralisationConfig(method=method, rooms=4, envs=16, seed=seed, total_frames=frames, **overrides).validate()
     out = HERE / name
     t0 = time.time()
-    path = run_one(cfg, out)
+    eval_frames = int(os.environ.get("EVAL_FRAMES", 4000))
+    path = run_one(cfg, out, eval_frames=eval_frames)
     payload = json.loads(path.read_text())
     if "controls" not in payload:
         d = load_checkpoint(final_checkpoint_path(out, cfg))

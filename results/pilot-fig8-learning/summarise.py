@@ -1,0 +1,69 @@
+"""The pilot table: training-room score per 50,000 frames, entropy, and the controls of each run.
+
+    python results/pilot-fig8-learning/summarise.py > results/pilot-fig8-learning/table.md
+
+Reads every ``*/rooms4_*.json`` here, and as the baseline the first FRAMES frames of the stored
+Fig. 8 grid's 4-room runs of the same models (results/fig8, seeds 0-2, default settings).
+Scores are episodes per 2000 frames over the 20 targets (mgvn.experiments.complete_curve);
+``of oracle``: the last 10% of the run over the shortest-path policy's score in the same rooms.
+"""
+import glob
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mgvn.experiments import complete_curve
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+W = 25  # 2000-frame windows per 50,000 frames
+
+
+def row(name, r, frames):
+    c = complete_curve(r)[:frames // 2000]
+    blocks = [c[i:i + W].mean() for i in range(0, len(c), W)]
+    oracle = r["final_eval"]["oracle"]["episodes_per_2000_frames"]
+    n = max(1, round(len(c) * 0.1))
+    ts = r.get("train_stats", {})
+    out = [name, r["config"]["method"], str(r["seed"])] + [f"{b:.1f}" for b in blocks]
+    out.append(f"{c[-n:].mean() / oracle:.3f}")
+    ctl = r.get("controls")
+    if ctl:
+        t, h = ctl["training"], ctl["held_out"]
+        out += [f"{t['policy_entropy_of_ln3']:.3f}",
+                f"{t['policy']:.3f} / {t['random']:.3f} / {t['shuffled_targets']:.3f} / {t['action_frequency_walk']:.3f}",
+                f"{h['policy']:.3f} / {h['random']:.3f} / {h['shuffled_targets']:.3f} / {h['action_frequency_walk']:.3f}"]
+    else:
+        out += ["", "", ""]
+    out.append(f"{ts.get('grad_norm', float('nan')):.3f}" + (f" / {ts['aux_grad_norm']:.2f}" if "aux_grad_norm" in ts else ""))
+    out.append(f"{r['train_wall_time_s']:.0f}")
+    return out, len(blocks)
+
+
+def main(frames=150_000):
+    rows = []
+    for f in sorted(glob.glob(str(HERE / "*" / "rooms4_*.json"))):
+        r = json.loads(Path(f).read_text())
+        rows.append(row(Path(f).parent.name, r, frames))
+    for f in sorted(glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c_seed*.json"))
+                    + glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c+loop+mapper_seed*.json"))):
+        r = json.loads(Path(f).read_text())
+        out, nb = row("grid (default, 500k run)", r, frames)
+        out[-4] = out[-4]  # the grid's last-10% refers to its 500k-frame run's end
+        rows.append((out, nb))
+    nb = max(n for _, n in rows)
+    head = ["run", "method", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
+        ["last 10% / oracle", "entropy / ln 3 (test eps.)",
+         "training rooms: policy / random / shuffled / freq. walk", "held-out: policy / random / shuffled / freq. walk",
+         "A3C grad norm / aux", "train s"]
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for out, n in rows:
+        out = out[:3 + n] + [""] * (nb - n) + out[3 + n:]
+        print("| " + " | ".join(out) + " |")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 150_000)
