@@ -1,5 +1,6 @@
 #!/bin/bash
-# The probe, then the pilot runs in order, one at a time; run the whole script under the shared CPU lock:
+# The pilot runs in order, one at a time, then the random-weights floor of the feature probe; run the whole
+# script under the shared CPU lock:
 #   flock /tmp/mgvn-cpu.lock bash results/pilot-fig8-learning/run_all.sh
 # FRAMES (default 150000) per run; seed 20 (pilot.py). No run starts after STOP_AT (UTC HH:MM, default 03:45);
 # a finished run is skipped by the runner.
@@ -7,7 +8,6 @@ cd "$(dirname "$0")/../.."
 F=${FRAMES:-150000}
 STOP=${STOP_AT:-03:45}
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
-[ -f results/pilot-fig8-learning/probe.json ] || .venv/bin/python results/pilot-fig8-learning/probe.py
 while read -r name method args; do
   [ -z "$name" ] && continue
   if [[ "$(date -u +%H:%M)" > "$STOP" ]]; then echo "== stop: past $STOP"; break; fi
@@ -24,4 +24,7 @@ a3c-default gen-a3c
 loopmapper-default gen-a3c+loop+mapper
 loopmapper-ep500 gen-a3c+loop+mapper max_episode_steps=500
 RUNS
+if [[ ! "$(date -u +%H:%M)" > "$STOP" ]] && [ ! -f results/pilot-fig8-learning/probe-random-init.json ]; then
+  .venv/bin/python results/pilot-fig8-learning/probe.py results/pilot-fig8-learning/probe-random-init.json random-init
+fi
 echo "== end $(date -u +%H:%M:%S)"
