@@ -5,7 +5,7 @@
 Reads every ``*/rooms4_*.json`` here, and as the baseline the first FRAMES frames of the stored
 Fig. 8 grid's 4-room runs of the same models (results/fig8, seeds 0-2, default settings).
 Scores are episodes per 2000 frames over the 20 targets (mgvn.experiments.complete_curve);
-``of oracle``: the last 10% of the run over the shortest-path policy's score in the same rooms.
+``last 10% / oracle``: the last 10% of the (first FRAMES frames of the) run over the shortest-path policy's score in the same rooms.
 """
 import glob
 import json
@@ -51,7 +51,6 @@ def main(frames=150_000):
                     + glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c+loop+mapper_seed*.json"))):
         r = json.loads(Path(f).read_text())
         out, nb = row("grid (default, 500k run)", r, frames)
-        out[-4] = out[-4]  # the grid's last-10% refers to its 500k-frame run's end
         rows.append((out, nb))
     nb = max(n for _, n in rows)
     head = ["run", "method", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
