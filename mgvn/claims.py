@@ -486,9 +486,22 @@ def fig7_claim_cells(results: Sequence[dict], metric: str = "mean") -> dict[str,
     return out
 
 
+def _controls(r: dict) -> dict | None:
+    """The held-out part of a Fig. 8 result's stored controls (:mod:`mgvn.generalisation.controls`), if any."""
+    c = (r.get("held_out_eval") or {}).get("controls")
+    return c.get("held_out") if c else None
+
+
 def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict[str, list[Cell]]:
-    """C8's cells from stored Fig. 8 runs: held-out success; learned = training rooms at
-    :data:`FIG8_LEARNED_FRACTION` of the oracle or more."""
+    """C8's cells from stored Fig. 8 runs, on held-out success; learned = training rooms at
+    :data:`FIG8_LEARNED_FRACTION` of the oracle or more.
+
+    Where every run of a cell stores the test's controls, "near random" (C8a) is judged against
+    the best of them (the uniform walk, the policy shown another target, a walk with the
+    policy's own action frequencies) and "helps" (C8b-d) on each model's success *above* its
+    best control (``excess``): only that much can be the target's doing. Runs without stored
+    controls are judged on the success rate against the uniform walk.
+    """
     from .experiments import FIG8_LABELS, FIG8_METHODS, FIG8_POLICY
 
     policy = policy or FIG8_POLICY
@@ -497,20 +510,26 @@ def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict
         if r.get("held_out_eval"):
             by.setdefault((int(r["config"]["rooms"]), r["config"]["method"]), []).append(r)
 
-    def group(k, m):
+    def with_controls(rs):
+        return policy == "sampling" and all(_controls(r) is not None for r in rs)
+
+    def group(k, m, excess=False):
         rs = by[(k, m)]
         train = [_norm(r["final_eval"][policy]["episodes_per_2000_frames"],
                        r["final_eval"]["oracle"]["episodes_per_2000_frames"]) for r in rs]
-        return Group(("fig8", policy, k, m), f"{FIG8_LABELS.get(m, m)} ({k} rooms)",
-                     np.asarray([r["held_out_eval"][policy]["success_rate"] for r in rs], dtype=float),
+        vals = [(_controls(r)["excess"] if excess else r["held_out_eval"][policy]["success_rate"]) for r in rs]
+        label = f"{FIG8_LABELS.get(m, m)} ({k} rooms{', above its controls' if excess else ''})"
+        return Group(("fig8", policy, k, m, excess), label, np.asarray(vals, dtype=float),
                      float(np.mean(train)) >= FIG8_LEARNED_FRACTION, tuple(int(r["config"]["seed"]) for r in rs),
                      _wall(rs))
 
-    def random_group(k, m):
+    def control_group(k, m):
         rs = by[(k, m)]
-        return Group(("fig8", "random", k, m), f"random walk ({k} rooms)",
-                     np.asarray([r["held_out_eval"]["random"]["success_rate"] for r in rs], dtype=float),
-                     False, tuple(int(r["config"]["seed"]) for r in rs), _wall(rs))
+        best = with_controls(rs)
+        vals = [(_controls(r)["best_control"] if best else r["held_out_eval"]["random"]["success_rate"]) for r in rs]
+        return Group(("fig8", "control" if best else "random", k, m), f"{'best control' if best else 'random walk'} "
+                     f"({k} rooms)", np.asarray(vals, dtype=float), False,
+                     tuple(int(r["config"]["seed"]) for r in rs), _wall(rs))
 
     out: dict[str, list[Cell]] = {c: [] for c in ("C8a", "C8b", "C8c", "C8d")}
     for k in sorted({k for k, _ in by}):
@@ -518,16 +537,20 @@ def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict
             if (k, m) in by:
                 gm = group(k, m)
                 out["C8a"].append(Cell("C8a", f"{k} rooms, {FIG8_LABELS[m]}", "success", "near",
-                                       [(1.0, gm), (-1.0, random_group(k, m))], needs=[gm]))
+                                       [(1.0, gm), (-1.0, control_group(k, m))], needs=[gm]))
+
+        def pair(a, b):
+            excess = with_controls(by[(k, a)]) and with_controls(by[(k, b)])
+            return [(1.0, group(k, a, excess)), (-1.0, group(k, b, excess))]
+
         for cid, m in (("C8b", "gen-a3c+loop"), ("C8c", "gen-a3c+mapper")):
             if (k, m) in by and (k, "gen-a3c") in by:
-                out[cid].append(Cell(cid, f"{k} rooms", "success", "better",
-                                     [(1.0, group(k, m)), (-1.0, group(k, "gen-a3c"))]))
+                out[cid].append(Cell(cid, f"{k} rooms", "success", "better", pair(m, "gen-a3c")))
         best = "gen-a3c+loop+mapper"
         for other in FIG8_METHODS[:-1]:
             if (k, best) in by and (k, other) in by:
                 out["C8d"].append(Cell("C8d", f"{k} rooms, vs {FIG8_LABELS[other]}", "success", "better",
-                                       [(1.0, group(k, best)), (-1.0, group(k, other))]))
+                                       pair(best, other)))
     return out
 
 

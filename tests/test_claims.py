@@ -297,3 +297,24 @@ def test_fig8_training_scores_are_fractions_of_the_oracle_in_the_training_rooms(
     scores = fig8_training_scores(rs)
     assert scores[(4, "gen-a3c")] == (pytest.approx(0.3), pytest.approx(np.std([0.2, 0.4], ddof=1)), 2)
     assert scores[(4, "random")][0] == pytest.approx(0.01)
+
+
+def test_with_stored_controls_c8_counts_only_success_above_them(tmp_path):
+    def with_controls(r, best_control):
+        pol = r["held_out_eval"]["sampling"]["success_rate"]
+        r["held_out_eval"]["controls"] = {"held_out": {"policy": pol, "best_control": best_control,
+                                                       "excess": pol - best_control}}
+        return r
+
+    rs = []
+    for seed, j in enumerate((0.0, 0.01, -0.01)):
+        # Loop succeeds 10 points more than A3C, but its own goal-blind walk does as well: no goal understanding
+        rs += [with_controls(_fig8(4, "gen-a3c", seed, 0.20 + j, 0.5), 0.19),
+               with_controls(_fig8(4, "gen-a3c+loop", seed, 0.30 + j, 0.6), 0.29 + 2 * j)]
+    _write(tmp_path / "fig8", rs)
+    rec = judge(tmp_path)
+    loop = _by(rec, "C8b", "4 rooms")
+    assert loop["estimate"] == pytest.approx(0.0, abs=1e-9) and loop["verdict"] != "reproduced"
+    assert "above its controls" in loop["methods"][0]
+    c8a = _by(rec, "C8a", "4 rooms, A3C")  # 20% against its best control's 19%
+    assert c8a["estimate"] == pytest.approx(0.01) and c8a["methods"][1].startswith("best control")

@@ -217,10 +217,17 @@ def run_name(cfg: GeneralisationConfig) -> str:
 
 
 def held_out_eval(result: TrainResult) -> dict:
-    """:func:`held_out_success` of a finished run with its configuration's targets and episodes (the runner's hook)."""
+    """:func:`held_out_success` of a finished run with its configuration's targets and episodes (the runner's hook),
+    with the test's controls (:func:`~.controls.evaluate_controls`) in the training rooms and the held-out ones
+    under ``"controls"``: what a held-out "gain" must exceed before it counts as the target's doing."""
+    from .controls import evaluate_controls
+
     cfg = result.config
-    return held_out_success(result.net, num_goals=cfg.num_goals, goal_seed=cfg.goal_seed,
-                            episodes_per_goal=cfg.test_episodes_per_goal)
+    out = held_out_success(result.net, num_goals=cfg.num_goals, goal_seed=cfg.goal_seed,
+                           episodes_per_goal=cfg.test_episodes_per_goal)
+    out["controls"] = evaluate_controls(result.net, result.scene_set.scenes, out["rooms"], num_goals=cfg.num_goals,
+                                        goal_seed=cfg.goal_seed, episodes_per_goal=cfg.test_episodes_per_goal)
+    return out
 
 
 def network(cfg: GeneralisationConfig) -> GeneralisationNet:
