@@ -2,11 +2,11 @@
 # The pilot runs in order, one at a time, then the random-weights floor of the feature probe; run the whole
 # script under the shared CPU lock:
 #   flock /tmp/mgvn-cpu.lock bash results/pilot-fig8-learning/run_all.sh
-# FRAMES (default 150000) per run; seed 20 (pilot.py). No run starts after STOP_AT (UTC HH:MM, default 03:45);
+# FRAMES (default 150000) per run; seed 20 (pilot.py). No run starts after STOP_AT (UTC HH:MM, default 03:42);
 # a finished run is skipped by the runner.
 cd "$(dirname "$0")/../.."
 F=${FRAMES:-150000}
-STOP=${STOP_AT:-03:45}
+STOP=${STOP_AT:-03:42}
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
 while read -r name method args; do
   [ -z "$name" ] && continue
