@@ -88,6 +88,14 @@ def test_act_and_the_batched_unroll_are_step_and_unroll(variant):
     params = list(net.parameters())
     ga = torch.autograd.grad(a[0].square().sum() + a[1].sum(), params, allow_unused=True)
     gb = torch.autograd.grad(b[0].square().sum() + b[1].sum(), params, allow_unused=True)
+    with torch.no_grad():  # the input projections as acting computed them, reused: the same gradients
+        acted = net.inputs(f_s, prev, reset)
+    c = net.unroll_batched(f_s, net.goal_projection(f_g), prev, state, reset, reuse=acted)
+    gc = torch.autograd.grad(c[0].square().sum() + c[1].sum(), params, allow_unused=True)
+    for x, y, z in zip(ga, gb, gc):
+        assert (x is None) == (z is None)
+        if x is not None:
+            torch.testing.assert_close(z, x, rtol=1e-4, atol=1e-6)
     for x, y in zip(ga, gb):
         assert (x is None) == (y is None)
         if x is not None:

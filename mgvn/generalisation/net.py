@@ -41,7 +41,7 @@ from ..nets import NUM_ACTIONS
 from .loop_closure import LoopClosureHead, one_hot_actions
 from .matching import MatchingHead
 
-__all__ = ["GeneralisationNet", "RecurrentState", "VARIANTS", "build_variant"]
+__all__ = ["GeneralisationNet", "Inputs", "RecurrentState", "VARIANTS", "build_variant"]
 
 # The models of Fig. 8 (Sec. V-D): which auxiliary heads each has.
 VARIANTS = {
@@ -150,46 +150,61 @@ class GeneralisationNet(nn.Module):
                          self.pair_fc1.weight[:, :self.feature_dim].t()).view(*f_s.shape[:-1], -1)
         return F.relu(self.pair_fc2(F.relu(x + g_proj)))
 
-    def act(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
-            reset: torch.Tensor | None = None):
-        """:meth:`step` with the target given as ``g_proj = goal_projection(f_g): (B, 512)``; the same outputs."""
-        h_s, c_s = self.lstm(f_s, (_keep(state.h_s, reset), _keep(state.c_s, reset)))
-        parts = [F.relu(self.fc_1(h_s)), self.pair_projected(f_s, g_proj)]
-        loop_logits, h_b, c_b = None, None, None
+    def inputs(self, f_s: torch.Tensor, prev_action: torch.Tensor | None, reset: torch.Tensor | None = None,
+               reuse: "Inputs | None" = None) -> "Inputs":
+        """The input projections of the layers that read ``f_s: (..., D)``: :class:`Inputs`.
+
+        ``reuse``: the same projections, computed before at the same weights (while acting): they are
+        taken as they are, and only their gradients (``dW = dX^T x``, ``db = sum dX``) are computed.
+        """
+        D = self.feature_dim
+        rows = f_s.reshape(-1, D)
+        shape = f_s.shape[:-1]
+
+        def proj(inp, weight, bias, k):
+            if reuse is None:
+                return torch.addmm(bias, inp, weight.t()).view(*shape, -1)
+            return _Reused.apply(reuse[k], inp, weight, bias)
+
+        x_loop = None
         if self.loop is not None:
+            if prev_action is None:
+                raise ValueError("the loop head needs prev_action long, -1 where there is none")
             if reset is not None:
                 prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
-            loop_logits, hb_out, (h_b, c_b) = self.loop(f_s, prev_action, (_keep(state.h_b, reset),
-                                                                           _keep(state.c_b, reset)))
-            parts.append(hb_out)
-        z = torch.cat(parts, dim=-1)
-        return self.policy(z), self.value(z).squeeze(-1), loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+            inp = torch.cat([rows, one_hot_actions(prev_action).reshape(-1, NUM_ACTIONS)], dim=-1)
+            x_loop = proj(inp, self.loop.lstm.weight_ih, self.loop.lstm.bias_ih, 2)
+        return Inputs(proj(rows, self.lstm.weight_ih, self.lstm.bias_ih, 0),
+                      proj(rows, self.pair_fc1.weight[:, :D], self.pair_fc1.bias, 1), x_loop)
+
+    def act(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
+            reset: torch.Tensor | None = None):
+        """:meth:`step` with the target given as ``g_proj = goal_projection(f_g): (B, 512)``; the same outputs,
+        and the step's :class:`Inputs` (for :meth:`unroll_batched`'s ``reuse``)."""
+        x = self.inputs(f_s, prev_action, reset)
+        one = lambda t: None if t is None else t.unsqueeze(0)  # noqa: E731
+        logits, value, loop_logits, state = self._unroll_inputs(Inputs(*(one(t) for t in x)), g_proj.unsqueeze(0),
+                                                                state, one(reset))
+        return logits[0], value[0], None if loop_logits is None else loop_logits[0], state, x
 
     def unroll_batched(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None,
-                       state: RecurrentState, reset: torch.Tensor | None = None):
+                       state: RecurrentState, reset: torch.Tensor | None = None, reuse: "Inputs | None" = None):
         """:meth:`unroll` with every layer but the two LSTMs' recurrences run once over the ``T * B`` rows.
 
         ``f_s: (T, B, D)``, ``g_proj: (T, B, 512)`` (:meth:`goal_projection` of the targets),
-        ``prev_action, reset: (T, B)``. The LSTMs' input projections ``W_ih x + b_ih`` are one
-        matrix product over the rollout; only ``W_hh h_{t-1}`` is stepped. Returns what
-        :meth:`unroll` returns.
+        ``prev_action, reset: (T, B)``. The layers that read ``f_s`` (the LSTMs' ``W_ih x + b_ih``,
+        the pair layer's state half) are one matrix product over the rollout, or ``reuse``'s
+        (:meth:`inputs`); only ``W_hh h_{t-1}`` is stepped. Returns what :meth:`unroll` returns.
         """
-        T, B, D = f_s.shape
-        flat = f_s.reshape(T * B, D)
-        h_s, c_s, hs = _lstm_sequence(F.linear(flat, self.lstm.weight_ih, self.lstm.bias_ih).view(T, B, -1),
-                                      self.lstm.weight_hh, self.lstm.bias_hh, state.h_s, state.c_s, reset)
-        parts = [F.relu(self.fc_1(hs)), self.pair_projected(f_s, g_proj)]
+        return self._unroll_inputs(self.inputs(f_s, prev_action, reset, reuse), g_proj, state, reset)
+
+    def _unroll_inputs(self, x: "Inputs", g_proj: torch.Tensor, state: RecurrentState, reset: torch.Tensor | None):
+        h_s, c_s, hs = _lstm_sequence(x.lstm, self.lstm.weight_hh, self.lstm.bias_hh, state.h_s, state.c_s, reset)
+        parts = [F.relu(self.fc_1(hs)), F.relu(self.pair_fc2(F.relu(x.pair + g_proj)))]
         loop_logits, h_b, c_b = None, None, None
         if self.loop is not None:
-            if prev_action is None:
-                raise ValueError("the loop head needs prev_action (T, B) long, -1 where there is none")
-            if reset is not None:
-                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
-            w = self.loop.lstm.weight_ih  # (4H, D + 3): the view's columns, then the previous action's
-            x = (torch.addmm(self.loop.lstm.bias_ih, flat, w[:, :D].t())
-                 + one_hot_actions(prev_action).view(T * B, -1) @ w[:, D:].t())
-            h_b, c_b, hb = _lstm_sequence(x.view(T, B, -1), self.loop.lstm.weight_hh, self.loop.lstm.bias_hh,
-                                          state.h_b, state.c_b, reset)
+            h_b, c_b, hb = _lstm_sequence(x.loop, self.loop.lstm.weight_hh, self.loop.lstm.bias_hh, state.h_b,
+                                          state.c_b, reset)
             hb_out = F.relu(self.loop.fc2(F.relu(self.loop.fc1(hb))))
             loop_logits = self.loop.out(hb_out)
             parts.append(hb_out)
@@ -249,6 +264,34 @@ class GeneralisationNet(nn.Module):
         if self.action_predictor is None:
             raise ValueError(f"this network ({self.variant}) has no InvDM head (invdm=True)")
         return self.action_predictor(self.pair(f_prev, f_next))
+
+
+class Inputs(NamedTuple):
+    """The input projections of the layers that read ``f_s`` (:meth:`GeneralisationNet.inputs`), each ``(..., out)``.
+
+    ``lstm``: ``W_ih f_s + b_ih`` of the policy LSTM (``4H``); ``pair``: the state half of the
+    first pair layer with its bias (512); ``loop``: the loop LSTM's ``W_ih [f_s; a_{t-1}] + b_ih``
+    (``4H``) or ``None``.
+    """
+
+    lstm: torch.Tensor
+    pair: torch.Tensor
+    loop: torch.Tensor | None = None
+
+
+class _Reused(torch.autograd.Function):
+    """``x = inp W^T + b`` known already (computed at these weights): pass it on, and back-propagate as the layer."""
+
+    @staticmethod
+    def forward(ctx, x, inp, weight, bias):
+        ctx.save_for_backward(inp)
+        return x.clone()
+
+    @staticmethod
+    def backward(ctx, grad):
+        (inp,) = ctx.saved_tensors
+        g = grad.reshape(-1, grad.shape[-1])
+        return None, None, g.t() @ inp, g.sum(0)
 
 
 def _lstm_sequence(x_proj: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, h: torch.Tensor, c: torch.Tensor,

@@ -49,7 +49,7 @@ from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
 from .loop_closure import LoopClosureTable, LoopClosureTracker, class_weights, loop_closure_loss
 from .matching import matching_loss, sample_matching_pairs
-from .net import VARIANTS, GeneralisationNet, build_variant
+from .net import VARIANTS, GeneralisationNet, Inputs, build_variant
 
 # The five models of Fig. 8 as run methods (prefixed: "a3c" alone is the multigoal A3C of Fig. 6).
 METHODS = {f"gen-{v}": v for v in VARIANTS}
@@ -392,7 +392,8 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
 
     The weights do not change within a rollout, so ``W_g f_g`` of each target (``(G, 512)``,
     :meth:`GeneralisationNet.goal_projection`) serves every step of every environment that acts
-    for it. Also returns ``goal_slots: (T, B)``, each step's target as an index into ``goals_global``.
+    for it. Also returns ``goal_slots: (T, B)``, each step's target as an index into ``goals_global``,
+    and ``inputs``, the steps' :class:`~.net.Inputs` (``(T, B, ...)``), which the update reuses.
     """
     T, B = cfg.t_max, cfg.envs
     states, goal_slots, actions, prev_actions, loop_labels = (np.empty((T, B), np.int64) for _ in range(5))
@@ -400,14 +401,17 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
     per_room = np.zeros(env.scene_set.num_scenes, np.int64)
     start_state = state
     starts_np = starts.numpy().copy()
+    inputs = []
     with torch.no_grad():
         g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])  # (G, 512)
         for t in range(T):
             states[t], goal_slots[t], reset[t] = env.state, env.goal_index, starts_np
             prev_actions[t] = prev_action.numpy()
             loop_labels[t] = episodes.step(env.state, starts_np)
-            logits, _, _, state = net.act(feats[torch.from_numpy(states[t])], g_proj[torch.from_numpy(goal_slots[t])],
-                                          prev_action, state, torch.from_numpy(reset[t]))
+            logits, _, _, state, x = net.act(feats[torch.from_numpy(states[t])],
+                                             g_proj[torch.from_numpy(goal_slots[t])], prev_action, state,
+                                             torch.from_numpy(reset[t]))
+            inputs.append(x)
             prev_action = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
             actions[t] = prev_action.numpy()
             step = env.step(actions[t])
@@ -416,12 +420,13 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
             per_room += np.bincount(env.scene_of_env[step.terminated], minlength=len(per_room))
             starts_np = dones[t].copy()
         starts = torch.from_numpy(starts_np)
-        _, bootstrap, _, _ = net.act(feats[torch.from_numpy(env.state)], g_proj[torch.from_numpy(env.goal_index)],
-                                     prev_action, state, starts)
+        _, bootstrap, _, _, _ = net.act(feats[torch.from_numpy(env.state)], g_proj[torch.from_numpy(env.goal_index)],
+                                        prev_action, state, starts)
     r = {k: torch.from_numpy(v) for k, v in dict(states=states, goal_slots=goal_slots, actions=actions,
                                                  prev_actions=prev_actions, rewards=rewards, dones=dones, reset=reset,
                                                  loop_labels=loop_labels).items()}
     r.update(goals=torch.from_numpy(np.asarray(goals_global))[r["goal_slots"]], bootstrap=bootstrap,
+             inputs=Inputs(*(None if x[0] is None else torch.stack(x) for x in zip(*inputs))),
              start_state=start_state, reached=int(per_room.sum()), per_room=per_room)
     return r, state, prev_action, starts
 
@@ -430,12 +435,14 @@ def update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global, 
     """:func:`update` with :meth:`GeneralisationNet.unroll_batched`: the same losses (Eq. 1-7) and steps.
 
     The targets' half of the pair layer is taken once per target (``goals_global: (G,)`` state
-    ids) and gathered for the rollout's ``goal_slots``. ``flat_grads``: two :class:`FlatGradients`
+    ids) and gathered for the rollout's ``goal_slots``; the layers that read the views are not run
+    again: their outputs while acting, at the same weights, are reused (``r["inputs"]``), and only
+    their gradients are computed. ``flat_grads``: two :class:`FlatGradients`
     (the A3C step's, the auxiliary step's) for a network made flat by :func:`_optimizers`.
     """
     g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])[r["goal_slots"]]  # (T, B, 512)
     logits, values, loop_logits, _ = net.unroll_batched(feats[r["states"]], g_proj, r["prev_actions"],
-                                                        r["start_state"], r["reset"])
+                                                        r["start_state"], r["reset"], reuse=r.get("inputs"))
     clips = None if flat_grads is None else tuple(g.clipped for g in flat_grads)
     return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips)
 
