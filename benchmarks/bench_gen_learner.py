@@ -3,7 +3,8 @@
 ``train(cfg, implementation="stepwise")`` is the learner the stored Fig. 8 grid ran
 (:func:`mgvn.generalisation.train._rollout`, :func:`~mgvn.generalisation.train.update`);
 ``"batched"`` runs the same equations with the targets' half of the first pair layer taken once
-per rollout, the non-recurrent layers over the whole rollout, and the loop labels from one table.
+per rollout, the non-recurrent layers over the whole rollout, the input projections computed while
+acting reused by the update, flat parameters and gradients, and the loop labels from one table.
 Both train in the same 4 training rooms (seed 0 of each category, 5 targets each) with the same
 model and seed, in this process, taking turns (the order flips every round), so that drift on the
 machine hits both alike. Frames per second are counted from the first 10% of the frames to the end.
