@@ -35,7 +35,9 @@ without ``--all``. Folders of other keys of the same budget are deleted.
 another. Before Sphinx reads, this extension finds the pages to be read whose notebook
 is not in the cache and executes them side by side (``MGVN_BOOK_JOBS`` processes,
 default 2), the longest first by their last run time, storing each into the cache as
-myst-nb would (same reader, so the same hash). Sphinx's read then finds them there.
+myst-nb would (same reader, so the same hash). Their kernels run with
+``OMP_WAIT_POLICY=PASSIVE`` (unless set): side by side, spinning OpenMP threads would slow
+both kernels many times over. Sphinx's read then finds them there.
 A notebook that fails stops the build with its traceback when
 ``nb_execution_raise_on_error`` is set.
 """
@@ -149,6 +151,10 @@ def _execute(task):
     from jupyter_cache.executors.utils import single_nb_execution
 
     docname, nb, cwd, timeout, allow_errors = task
+    # kernels side by side: OpenMP threads that spin while they wait (libgomp's default) would
+    # take the cores from the other kernel; measured here, two kernels of 2 torch threads each ran
+    # a small network at 8-13 steps/s with the default and about 200 with PASSIVE
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     with (tempfile.TemporaryDirectory() if cwd is None else contextlib.nullcontext(cwd)) as where:
         result = single_nb_execution(nb, cwd=where, allow_errors=allow_errors, timeout=timeout,
                                      meta_override=True)
