@@ -492,6 +492,12 @@ def _controls(r: dict) -> dict | None:
     return c.get("held_out") if c else None
 
 
+def _best_control(r: dict) -> float:
+    """The held-out success of a run's best control (``best_control`` names it)."""
+    c = _controls(r)
+    return float(c[c["best_control"]])
+
+
 def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict[str, list[Cell]]:
     """C8's cells from stored Fig. 8 runs, on held-out success; learned = training rooms at
     :data:`FIG8_LEARNED_FRACTION` of the oracle or more.
@@ -526,7 +532,7 @@ def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict
     def control_group(k, m):
         rs = by[(k, m)]
         best = with_controls(rs)
-        vals = [(_controls(r)["best_control"] if best else r["held_out_eval"]["random"]["success_rate"]) for r in rs]
+        vals = [(_best_control(r) if best else r["held_out_eval"]["random"]["success_rate"]) for r in rs]
         return Group(("fig8", "control" if best else "random", k, m), f"{'best control' if best else 'random walk'} "
                      f"({k} rooms)", np.asarray(vals, dtype=float), False,
                      tuple(int(r["config"]["seed"]) for r in rs), _wall(rs))

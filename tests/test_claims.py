@@ -302,7 +302,9 @@ def test_fig8_training_scores_are_fractions_of_the_oracle_in_the_training_rooms(
 def test_with_stored_controls_c8_counts_only_success_above_them(tmp_path):
     def with_controls(r, best_control):
         pol = r["held_out_eval"]["sampling"]["success_rate"]
-        r["held_out_eval"]["controls"] = {"held_out": {"policy": pol, "best_control": best_control,
+        r["held_out_eval"]["controls"] = {"held_out": {"policy": pol, "random": 0.13, "shuffled_targets": 0.1,
+                                                       "action_frequency_walk": best_control,
+                                                       "best_control": "action_frequency_walk",
                                                        "excess": pol - best_control}}
         return r
 

@@ -220,7 +220,8 @@ def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_pat
     assert held["oracle"]["success_rate"] == 1.0 and 0 <= held["sampling"]["success_rate"] <= 1
     controls = held["controls"]  # the test's controls, in the training rooms and the held-out ones
     assert set(controls) == {"protocol", "training", "held_out"} and set(controls["training"]["per_room"]) == {"Bathroom-0"}
-    assert controls["held_out"]["excess"] == pytest.approx(controls["held_out"]["policy"] - controls["held_out"]["best_control"])
+    best = controls["held_out"]["best_control"]
+    assert controls["held_out"]["excess"] == pytest.approx(controls["held_out"]["policy"] - controls["held_out"][best])
     assert payload["scenes"] == ["Bathroom-0"] and (tmp_path / "checkpoints" / f"{first['run']}.final.pt").exists()
     assert attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)["status"] == "done"  # skipped
     cells = fig8_claim_cells(load_results(tmp_path))
