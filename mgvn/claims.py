@@ -630,24 +630,35 @@ def select(records: Sequence[dict], claims: Sequence[str] | str | None = None, l
     return [r for r in records if (level == "all" or r["level"] == level) and (claims is None or r["claim"] in claims)]
 
 
+def _interval(r: dict) -> str:
+    est = _pct(r["estimate"])
+    return est if math.isnan(r["low"]) else f"{est} [{_pct(r['low'])}, {_pct(r['high'])}]"
+
+
 def format_table(records: Sequence[dict], level: str = "claim", claims: Sequence[str] | str | None = None,
                  text: bool = False) -> str:
-    """A markdown table of the records of ``claims`` at ``level`` (see :func:`select`); ``text`` adds the
-    paper's claim in words."""
+    """A markdown table of the records of ``claims`` at ``level`` (see :func:`select`): verdict, estimate with
+    its 95% interval (% of the oracle; Fig. 8: points of success), probability of improvement, and the cell
+    verdicts of a claim or the seeds of a cell; ``text`` adds the paper's claim in words."""
     rows = select(records, claims, level)
-    head = ("| claim | " + ("the paper says | " if text else "") + "cell | estimate (% of oracle) | 95% interval "
-            "| P(improvement) | seeds | verdict |\n|---|" + ("---|" if text else "") + "---|---|---|---|---|---|")
-    lines = [head]
+    by_claim = level == "claim"
+    head = ["claim"] + (["the paper says"] if text else []) + ([] if by_claim else ["cell"]) + \
+        ["verdict", "estimate [95% interval]", "P(improvement)", "cells" if by_claim else "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        ci = "n/a" if math.isnan(r["low"]) else f"[{_pct(r['low'])}, {_pct(r['high'])}]"
         poi = "" if r["poi"] is None else (f"{r['poi']:.2f}" + ("" if r["poi_low"] is None else
                                                                f" [{r['poi_low']:.2f}, {r['poi_high']:.2f}]"))
-        v = verdict_label(r)
+        v = r["verdict"] + (" (below the margin)" if r["verdict"] == "reproduced" and r.get("clears_margin") is False
+                            else "")
         if r["verdict"] == "inconclusive" and r["seeds_to_resolve"]:
             v += f"; {r['seeds_to_resolve']} seeds would decide it"
-        words = f"{r['text']} | " if text else ""
-        lines.append(f"| {r['claim']} | {words}{r['cell']} | {_pct(r['estimate'])} | {ci} | {poi} | {r['seeds']} "
-                     f"| **{v}** |")
+        if r["level"] == "claim" and r.get("cells"):
+            last = ", ".join(f"{r['cells'][k]} {k}" for k in VERDICTS if r["cells"][k])
+        else:
+            last = str(r["seeds"])
+        cols = [r["claim"]] + ([r["text"]] if text else []) + ([] if by_claim else [r["cell"]]) + \
+            [f"**{v}**", _interval(r), poi, last]
+        lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)
 
 

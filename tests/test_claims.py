@@ -261,7 +261,7 @@ def test_the_claims_command_prints_every_claim(capsys):
     assert main(["claims"]) == 0
     out = capsys.readouterr().out
     for cid in claims.TEXTS:
-        assert f"| {cid} | all |" in out
+        assert f"| {cid} | **" in out
     assert main(["claims", "--json"]) == 0
     rows = json.loads(capsys.readouterr().out)
     assert {r["verdict"] for r in rows} <= set(claims.VERDICTS)
@@ -281,7 +281,7 @@ def test_tables_and_the_interval_figure_show_every_record():
     assert "| cell | a3c | invdm |" in table and "| Bathroom 2 goals | 0-2 | 0-3 |" in table
     rec = claims.judge_runs(fig6=rs)
     md = claims.format_table(rec, level="all", claims="C1")
-    assert md.count("\n") == 3 and "| C1 | Bathroom 2 goals |" in md and "**reproduced" in md
+    assert md.count("\n") == 3 and "| C1 | Bathroom 2 goals | **reproduced" in md and "| C1 | all | **reproduced" in md
     side = claims.compare_verdicts({"a": rec, "b": rec}, claims=["C1", "C4"])
     assert side.splitlines()[0] == "| claim | a | b |" and side.count("| C1 |") == 1 and "| C4 |" in side
     fig = claim_intervals(claims.select(rec, "C1", level="all"))
