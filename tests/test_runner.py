@@ -93,11 +93,13 @@ def test_the_stored_fig6_results_are_recognised_and_left_untouched():
     before = {d: sorted((p.name, p.stat().st_mtime_ns) for p in (RESULTS_DIR / d).iterdir())
               for d in ("fig6", "fig6-summed-loss")}
     # the grid's A3C and MgCl runs and its InvDM runs (the separate update) are today's defaults' runs
-    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), num_workers=2, envs_per_worker=8), RESULTS_DIR / "fig6")
-    assert len(status) == 96 and set(status.values()) <= {"done", "new"}
+    # seeds 0-2 of every cell, and the seeds 3 and 4 added where they decide a claim (results/fig6/README.md)
+    status = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(5), num_workers=2, envs_per_worker=8), RESULTS_DIR / "fig6")
+    assert len(status) == 160 and set(status.values()) <= {"done", "new"}
     done = {name for name, state in status.items() if state == "done"}
     assert {p.stem for p in (RESULTS_DIR / "fig6").glob("*.json")} == done
-    assert {n for n in done if "invdm" not in n} == {n for n in status if "invdm" not in n}  # A3C and MgCl complete
+    first_three = {n for n in status if not n.endswith(("seed3", "seed4"))}
+    assert first_three <= done  # seeds 0-2 complete
     # the first grid's InvDM runs summed the two losses (invdm_update="joint") with the loss weighted 10
     first = grid_status(fig6_grid(FIG6_FRAMES, seeds=range(3), methods=("invdm", "invdm+mgcl"), num_workers=2,
                                   envs_per_worker=8, invdm_update="joint", invdm_coef=10.0),
