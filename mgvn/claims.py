@@ -69,7 +69,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .runs import ResultFileError, read_result  # noqa: F401  (re-exported: the claims never read a damaged file)
+from .runs import ResultFileError, finite, read_result  # noqa: F401  (re-exported: the claims never read a damaged file)
 
 MARGIN = 0.05  # the practical margin, as a fraction of the oracle (Fig. 6, 7) or of success (Fig. 8)
 LEVEL = 0.95  # the intervals' confidence
@@ -227,6 +227,17 @@ def _resample(groups: dict, reps: int, rng: np.random.Generator) -> dict:
     return out
 
 
+def _mean_terms(cells: Sequence[Cell]) -> list:
+    """The mean over ``cells`` of their estimates as one sum ``[(coef, Group)]``, a group shared by cells once."""
+    coef: dict = {}
+    groups: dict = {}
+    for c in cells:
+        for co, g in c.terms:
+            coef[g.key] = coef.get(g.key, 0.0) + co / len(cells)
+            groups[g.key] = g
+    return [(co, groups[k]) for k, co in coef.items()]
+
+
 def bootstrap_mean(cells: Sequence[Cell], reps: int = BOOTSTRAP_REPS, seed: int = BOOTSTRAP_SEED) -> dict:
     """The mean estimate over ``cells`` with its 95% stratified bootstrap interval, and the mean
     probability of improvement over the pairwise ones with its interval (``None`` if none is pairwise)."""
@@ -236,11 +247,7 @@ def bootstrap_mean(cells: Sequence[Cell], reps: int = BOOTSTRAP_REPS, seed: int 
     reps_est = np.mean([sum(co * x[g.key].mean(axis=1) for co, g in c.terms) for c in cells], axis=0)
     # few seeds: widen the resampled spread by t(df) / z, df the Welch-Satterthwaite degrees of
     # freedom of the mean's terms (as the t-interval of one cell does; it tends to 1 with many seeds)
-    coef: dict = {}
-    for c in cells:
-        for co, g in c.terms:
-            coef[g.key] = coef.get(g.key, 0.0) + co / len(cells)
-    _, df = _se_df([(co, groups[k]) for k, co in coef.items() if groups[k].n > 1])
+    _, df = _se_df([(co, g) for co, g in _mean_terms(cells) if g.n > 1])
     if math.isfinite(df):
         from scipy import stats
 
@@ -359,15 +366,9 @@ def judge_claim(claim: str, cells: Sequence[Cell], margin: float = MARGIN) -> li
 def _aggregate_seeds_to_resolve(cells: Sequence[Cell], kind: str, margin: float) -> int | None:
     """Seeds per method at which the mean over ``cells`` would be decided: its t-interval (the mean's
     terms, Welch-Satterthwaite) at the observed means and spreads; more than the seeds stored."""
-    coef: dict = {}
-    groups = {}
-    for c in cells:
-        for co, g in c.terms:
-            coef[g.key] = coef.get(g.key, 0.0) + co / len(cells)
-            groups[g.key] = g
-    terms = [(co, groups[k]) for k, co in coef.items()]
+    terms = _mean_terms(cells)
     d = sum(co * float(np.mean(g.values)) for co, g in terms)
-    for n in range(min(g.n for g in groups.values()) + 1, MAX_SEEDS + 1):
+    for n in range(min(g.n for _, g in terms) + 1, MAX_SEEDS + 1):
         se, df = _se_df(terms, n)
         if _resolves(kind, d, _t_quantile(df) * se, margin):
             return n
@@ -602,11 +603,6 @@ def judge(results_root: str | Path | None = None, metric: str = "mean",
     return judge_runs(*(_load(root / names[f]) for f in ("fig6", "fig7", "fig8")), metric=metric)
 
 
-def claim_rows(records: Sequence[dict]) -> list[dict]:
-    """Only the claims' own records, in the order of :data:`TEXTS`."""
-    return [r for r in records if r["level"] == "claim"]
-
-
 def _pct(x: float) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:+.1f}"
 
@@ -682,20 +678,8 @@ def resolution_costs(records: Sequence[dict]) -> list[dict]:
     return sorted(rows, key=lambda r: (r["extra_hours"], r["claim"], r["cell"]))
 
 
-def _finite_json(records: Sequence[dict]) -> list[dict]:
-    def fix(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: fix(x) for k, x in v.items()}
-        if isinstance(v, list):
-            return [fix(x) for x in v]
-        return v
-    return [fix(dict(r)) for r in records]
-
-
 def to_json(records: Sequence[dict]) -> str:
     import json
 
-    return json.dumps(_finite_json(records), indent=1)
+    return json.dumps(finite([dict(r) for r in records]), indent=1)
 
