@@ -1067,7 +1067,8 @@ def _register_generalisation() -> None:
     from .generalisation import train as gen
 
     register_learner(LearnerSpec("generalisation", gen.GeneralisationConfig, tuple(gen.METHODS), gen.train,
-                                 gen.FeaturePolicy.make, network=gen.network, name_of=gen.run_name,
+                                 gen.FeaturePolicy.make, gen.identity_without_unused_fields, network=gen.network,
+                                 name_of=gen.run_name,
                                  held_out=gen.held_out_eval))
 
 

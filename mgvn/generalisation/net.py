@@ -41,7 +41,7 @@ from ..nets import NUM_ACTIONS
 from .loop_closure import LoopClosureHead, one_hot_actions
 from .matching import MatchingHead
 
-__all__ = ["GeneralisationNet", "Inputs", "RecurrentState", "VARIANTS", "build_variant"]
+__all__ = ["GeneralisationNet", "GoalFree", "Inputs", "RecurrentState", "VARIANTS", "build_variant"]
 
 # The models of Fig. 8 (Sec. V-D): which auxiliary heads each has.
 VARIANTS = {
@@ -188,28 +188,45 @@ class GeneralisationNet(nn.Module):
         return logits[0], value[0], None if loop_logits is None else loop_logits[0], state, x
 
     def unroll_batched(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None,
-                       state: RecurrentState, reset: torch.Tensor | None = None, reuse: "Inputs | None" = None):
+                       state: RecurrentState, reset: torch.Tensor | None = None, reuse: "Inputs | None" = None,
+                       return_goal_free: bool = False):
         """:meth:`unroll` with every layer but the two LSTMs' recurrences run once over the ``T * B`` rows.
 
         ``f_s: (T, B, D)``, ``g_proj: (T, B, 512)`` (:meth:`goal_projection` of the targets),
         ``prev_action, reset: (T, B)``. The layers that read ``f_s`` (the LSTMs' ``W_ih x + b_ih``,
         the pair layer's state half) are one matrix product over the rollout, or ``reuse``'s
-        (:meth:`inputs`); only ``W_hh h_{t-1}`` is stepped. Returns what :meth:`unroll` returns.
+        (:meth:`inputs`); only ``W_hh h_{t-1}`` is stepped. Returns what :meth:`unroll` returns, and with
+        ``return_goal_free`` also the rollout's :class:`GoalFree` outputs (for :meth:`heads` on other targets).
         """
-        return self._unroll_inputs(self.inputs(f_s, prev_action, reset, reuse), g_proj, state, reset)
+        return self._unroll_inputs(self.inputs(f_s, prev_action, reset, reuse), g_proj, state, reset,
+                                   return_goal_free)
 
-    def _unroll_inputs(self, x: "Inputs", g_proj: torch.Tensor, state: RecurrentState, reset: torch.Tensor | None):
+    def _unroll_inputs(self, x: "Inputs", g_proj: torch.Tensor, state: RecurrentState, reset: torch.Tensor | None,
+                       return_goal_free: bool = False):
         h_s, c_s, hs = _lstm_sequence(x.lstm, self.lstm.weight_hh, self.lstm.bias_hh, state.h_s, state.c_s, reset)
-        parts = [F.relu(self.fc_1(hs)), F.relu(self.pair_fc2(F.relu(x.pair + g_proj)))]
-        loop_logits, h_b, c_b = None, None, None
+        loop_logits, h_b, c_b, hb_out = None, None, None, None
         if self.loop is not None:
             h_b, c_b, hb = _lstm_sequence(x.loop, self.loop.lstm.weight_hh, self.loop.lstm.bias_hh, state.h_b,
                                           state.c_b, reset)
             hb_out = F.relu(self.loop.fc2(F.relu(self.loop.fc1(hb))))
             loop_logits = self.loop.out(hb_out)
-            parts.append(hb_out)
+        free = GoalFree(F.relu(self.fc_1(hs)), x.pair, hb_out)
+        logits, values = self.heads(free, g_proj)
+        out = logits, values, loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+        return (*out, free) if return_goal_free else out
+
+    def heads(self, free: "GoalFree", g_proj: torch.Tensor):
+        """Policy logits ``(..., 3)`` and value ``(...)`` from the outputs that do not read the target and a
+        target's ``g_proj = goal_projection(f_g): (..., 512)``.
+
+        Only vector 2 reads the target (the LSTMs read ``f_s`` alone), so one rollout's :class:`GoalFree`
+        serves any target: MgCl's relabelled samples (:func:`~.train.mgcl_samples`) need no second unroll.
+        """
+        parts = [free.fc, F.relu(self.pair_fc2(F.relu(free.pair_state + g_proj)))]
+        if free.loop is not None:
+            parts.append(free.loop)  # Sec. IV-B: "the intermediate output will also participate"
         z = torch.cat(parts, dim=-1)
-        return self.policy(z), self.value(z).squeeze(-1), loop_logits, RecurrentState(h_s, c_s, h_b, c_b)
+        return self.policy(z), self.value(z).squeeze(-1)
 
     def step(self, f_s: torch.Tensor, f_g: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
              reset: torch.Tensor | None = None):
@@ -264,6 +281,22 @@ class GeneralisationNet(nn.Module):
         if self.action_predictor is None:
             raise ValueError(f"this network ({self.variant}) has no InvDM head (invdm=True)")
         return self.action_predictor(self.pair(f_prev, f_next))
+
+
+class GoalFree(NamedTuple):
+    """The outputs of a step that do not read the target, each ``(..., out)`` (:meth:`GeneralisationNet.heads`).
+
+    ``fc``: vector 1, ``relu(fc_1(h_s))`` (128); ``pair_state``: the state half of the first pair layer with
+    its bias, ``W_s f_s + b`` (512); ``loop``: the loop head's ``h_b`` output (64) or ``None``.
+    """
+
+    fc: torch.Tensor
+    pair_state: torch.Tensor
+    loop: torch.Tensor | None = None
+
+    def rows(self, t: torch.Tensor, b: torch.Tensor) -> "GoalFree":
+        """The outputs at steps ``t`` of environments ``b`` (index arrays ``(n,)``): each ``(n, out)``."""
+        return GoalFree(*(None if x is None else x[t, b] for x in self))
 
 
 class Inputs(NamedTuple):

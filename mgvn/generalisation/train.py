@@ -44,6 +44,7 @@ from ..evaluation import RandomPolicy, ShortestPathPolicy, evaluate_episodes
 from ..features import BACKBONES, scene_features
 from ..flatparams import flatten_parameters_, views_like
 from ..invdm import invdm_batch, invdm_loss
+from ..mgcl import relabel_for_goals
 from ..runs import Progress, TrainResult, resume_from, record_episodes, save_checkpoint, threads_for
 from ..scenes.graph import SceneGraph, load_scene
 from ..scenes.spec import CATEGORIES
@@ -148,6 +149,13 @@ class GeneralisationConfig:
     """State pairs drawn per environment per rollout from its current episode for L_c."""
     max_episode_steps: int = 5000
     """Training episodes are cut here (as in Fig. 6)."""
+    # DEVIATION (Sec. V-D names A3C and the auxiliary modules only): MgCl in a Fig. 8 model, off by default.
+    # Within this machine's frames the plain models meet each target too rarely to learn their training
+    # rooms (results/pilot-fig8-learning/); relabelling multiplies those reward events, as it made
+    # Fig. 6's 4-goal cells learnable (book: How we read the paper, read-fig8-mgcl).
+    mgcl: bool = False
+    """Multigoal co-learning (Sec. III-D) in the training rooms: every arrival at another target of the
+    environment's room adds that target's relabelled samples to the A3C loss (:func:`mgcl_samples`)."""
     test_episodes_per_goal: int = 20
     """Episodes per target of each test room for the success rate."""
     seed: int = 0
@@ -212,8 +220,14 @@ def room_set(cfg: GeneralisationConfig, rooms: Sequence[SceneGraph] | None = Non
 
 
 def run_name(cfg: GeneralisationConfig) -> str:
-    """``rooms4_5goals_gen-a3c+loop+mapper_seed0``: the grid runner's name of the run."""
-    return f"rooms{cfg.rooms}_{cfg.num_goals}goals_{cfg.method}_seed{cfg.seed}"
+    """``rooms4_5goals_gen-a3c+loop+mapper_seed0``: the grid runner's name of the run (``..._mgcl_seed0`` with MgCl)."""
+    return f"rooms{cfg.rooms}_{cfg.num_goals}goals_{cfg.method}{'_mgcl' if cfg.mgcl else ''}_seed{cfg.seed}"
+
+
+def identity_without_unused_fields(identity: dict) -> dict:
+    """A run's identity (:func:`mgvn.runner.run_identity`) without ``mgcl`` where it is off: the runs stored
+    before the field existed keep their identity."""
+    return {k: v for k, v in identity.items() if not (k == "mgcl" and not v)}
 
 
 def held_out_eval(result: TrainResult) -> dict:
@@ -329,16 +343,22 @@ def update(net, cfg, r, feats, episodes, optimizers, rng) -> dict:
     return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng)
 
 
-def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips=None) -> dict:
+def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips=None,
+          relabelled=None) -> dict:
     """The losses of one rollout from the network's outputs over it, and the RMSProp step(s).
 
     ``clips``: the A3C (or joint) and the auxiliary gradients' :func:`_clipped_grads` (default) or
-    :meth:`FlatGradients.clipped`.
+    :meth:`FlatGradients.clipped`. ``relabelled``: MgCl's samples ``(logits (n, 3), values (n,), actions (n,),
+    returns (n,))``, whose A3C terms are added to the rollout's (as :meth:`mgvn.a3c.Learner.rollout_and_update`).
     """
     clip_a3c, clip_aux = clips or (_clipped_grads, _clipped_grads)
     returns = n_step_returns(r["rewards"], r["dones"], r["bootstrap"], cfg.gamma)  # Eq. 1
     pl, vl, en = a3c_losses(logits, values, r["actions"], returns)  # Eq. 2-4
     n = r["actions"].numel()
+    n_relabelled = 0
+    if relabelled is not None:
+        rpl, rvl, ren = a3c_losses(*relabelled)
+        pl, vl, en, n_relabelled = pl + rpl, vl + rvl, en + ren, len(relabelled[3])
     a3c = (pl + cfg.value_coef * vl - cfg.ent_coef * en) / n
     aux, stats = _aux_loss(net, cfg, r, loop_logits, feats, episodes, rng)
     params = list(net.parameters())
@@ -358,6 +378,8 @@ def _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers,
         optimizers[1].step(aux_grads)
     stats.update(loss=float(a3c.detach()), policy_loss=float(pl.detach()) / n, value_loss=float(vl.detach()) / n,
                  entropy=float(en.detach()) / n)
+    if cfg.mgcl:
+        stats["relabelled"] = n_relabelled
     return stats
 
 
@@ -396,7 +418,9 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
     and ``inputs``, the steps' :class:`~.net.Inputs` (``(T, B, ...)``), which the update reuses.
     """
     T, B = cfg.t_max, cfg.envs
-    states, goal_slots, actions, prev_actions, loop_labels = (np.empty((T, B), np.int64) for _ in range(5))
+    states, goal_slots, actions, prev_actions, loop_labels, next_states = (np.empty((T, B), np.int64)
+                                                                           for _ in range(6))
+    transitions = env.scene_set.transitions
     rewards, dones, reset = np.empty((T, B), np.float32), np.empty((T, B), bool), np.empty((T, B), bool)
     per_room = np.zeros(env.scene_set.num_scenes, np.int64)
     start_state = state
@@ -414,6 +438,7 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
             inputs.append(x)
             prev_action = torch.multinomial(F.softmax(logits, -1), 1, generator=gen).squeeze(-1)
             actions[t] = prev_action.numpy()
+            next_states[t] = transitions[states[t], actions[t]]  # before any reset (MgCl reads it)
             step = env.step(actions[t])
             dones[t] = step.terminated | step.truncated
             rewards[t] = step.reward
@@ -424,10 +449,11 @@ def _rollout_batched(net, env, feats, goals_global, state, prev_action, starts, 
                                         prev_action, state, starts)
     r = {k: torch.from_numpy(v) for k, v in dict(states=states, goal_slots=goal_slots, actions=actions,
                                                  prev_actions=prev_actions, rewards=rewards, dones=dones, reset=reset,
-                                                 loop_labels=loop_labels).items()}
+                                                 loop_labels=loop_labels, next_states=next_states).items()}
     r.update(goals=torch.from_numpy(np.asarray(goals_global))[r["goal_slots"]], bootstrap=bootstrap,
              inputs=Inputs(*(None if x[0] is None else torch.stack(x) for x in zip(*inputs))),
-             start_state=start_state, reached=int(per_room.sum()), per_room=per_room)
+             start_state=start_state, reached=int(per_room.sum()), per_room=per_room,
+             goal_sets=mgcl_goal_sets(env.goal_scene, env.scene_of_env) if cfg.mgcl else None)
     return r, state, prev_action, starts
 
 
@@ -440,11 +466,55 @@ def update_batched(net, cfg, r, feats, episodes, optimizers, rng, goals_global, 
     their gradients are computed. ``flat_grads``: two :class:`FlatGradients`
     (the A3C step's, the auxiliary step's) for a network made flat by :func:`_optimizers`.
     """
-    g_proj = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])[r["goal_slots"]]  # (T, B, 512)
-    logits, values, loop_logits, _ = net.unroll_batched(feats[r["states"]], g_proj, r["prev_actions"],
-                                                        r["start_state"], r["reset"], reuse=r.get("inputs"))
+    targets = net.goal_projection(feats[torch.from_numpy(np.asarray(goals_global))])  # (G, 512)
+    logits, values, loop_logits, _, free = net.unroll_batched(feats[r["states"]], targets[r["goal_slots"]],
+                                                              r["prev_actions"], r["start_state"], r["reset"],
+                                                              reuse=r.get("inputs"), return_goal_free=True)
+    relabelled = None
+    if cfg.mgcl:  # Algorithm 1's "train for other goal g'", on the same rollout's outputs
+        steps, envs, slots, returns = mgcl_samples(r["next_states"].numpy(), r["goal_slots"].numpy(),
+                                                   r["dones"].numpy(), goals_global, r["goal_sets"],
+                                                   cfg.gamma)
+        if len(steps):
+            lg, v = net.heads(free.rows(steps, envs), targets[slots])
+            relabelled = (lg, v, r["actions"][steps, envs], returns)
     clips = None if flat_grads is None else tuple(g.clipped for g in flat_grads)
-    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips)
+    return _step(net, cfg, r, logits, values, loop_logits, feats, episodes, optimizers, rng, clips, relabelled)
+
+
+def mgcl_goal_sets(goal_scene: np.ndarray, scene_of_env: np.ndarray) -> list[np.ndarray]:
+    """Each environment's candidate targets for MgCl, as slots of the goals (``(G,)`` scene of each goal,
+    ``(B,)`` scene of each environment): the targets of its own room only."""
+    return [np.flatnonzero(goal_scene == s) for s in scene_of_env]
+
+
+def mgcl_samples(next_states: np.ndarray, goal_slots: np.ndarray, dones: np.ndarray, goals_global: np.ndarray,
+                 goal_sets: Sequence[np.ndarray], gamma: float):
+    """MgCl's relabelled samples of one rollout (Sec. III-D, Algorithm 1), as index arrays into it.
+
+    ``next_states, goal_slots, dones: (T, B)``: the state each step's action reached (before any reset),
+    the slot (into ``goals_global: (G,)``, global state ids) of the target acted for, and where an episode
+    ended; ``goal_sets``: per environment, the slots of the targets it may be relabelled with
+    (:func:`mgcl_goal_sets`). Returns ``(steps, envs, slots, returns)``, each ``(n,)`` (``returns`` float32):
+    sample ``i`` is step ``steps[i]`` of environment ``envs[i]`` for target ``slots[i]`` with n-step return
+    ``returns[i]`` (:func:`mgvn.mgcl.relabel_for_goals`: reward 1 and a terminal where that target was
+    reached, segments never crossing an episode's end).
+    """
+    goals_global = np.asarray(goals_global)
+    T, B = next_states.shape
+    out = ([], [], [], [])
+    for b in range(B):
+        slot_of = {int(goals_global[k]): int(k) for k in goal_sets[b]}
+        for rl in relabel_for_goals(next_states[:, b], goals_global[goal_slots[:, b]], dones[:, b],
+                                    list(slot_of), gamma):
+            for acc, x in zip(out, (rl.steps, np.full(len(rl.steps), b), np.full(len(rl.steps), slot_of[rl.goal]),
+                                    rl.returns)):
+                acc.append(x)
+    if not out[0]:
+        return (*(torch.zeros(0, dtype=torch.long) for _ in range(3)), torch.zeros(0))
+    steps, envs, slots, returns = (np.concatenate(x) for x in out)
+    return (torch.from_numpy(steps.astype(np.int64)), torch.from_numpy(envs.astype(np.int64)),
+            torch.from_numpy(slots.astype(np.int64)), torch.from_numpy(returns.astype(np.float32)))
 
 
 class FlatGradients:
@@ -507,6 +577,8 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
     if implementation not in IMPLEMENTATIONS:
         raise ValueError(f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, got {implementation!r}")
     batched = implementation == "batched"
+    if cfg.mgcl and not batched:
+        raise ValueError("MgCl (mgcl=True) is run by the batched learner only: use implementation='batched'")
     torch.set_num_threads(threads_for(1, cfg.threads_per_worker))
     torch.manual_seed(cfg.seed)
     scene_set, feats, goals = room_set(cfg, rooms)

@@ -14,13 +14,13 @@ while read -r name method args; do
   echo "== $name $method $args $(date -u +%H:%M:%S)"
   .venv/bin/python results/pilot-fig8-learning/pilot.py "$name" "$method" "$F" threads_per_worker=1 $args
 done <<'RUNS'
+loopmapper-default gen-a3c+loop+mapper
 loopmapper-lr3x gen-a3c+loop+mapper lr=0.0021
 loopmapper-ent0.1x gen-a3c+loop+mapper ent_coef=0.001
-a3c-lr3x gen-a3c lr=0.0021
-a3c-ent0.1x gen-a3c ent_coef=0.001
-loopmapper-default gen-a3c+loop+mapper
 loopmapper-joint gen-a3c+loop+mapper aux_update=joint
 a3c-default gen-a3c
+a3c-lr3x gen-a3c lr=0.0021
+a3c-ent0.1x gen-a3c ent_coef=0.001
 a3c-ep500 gen-a3c max_episode_steps=500
 loopmapper-ep500 gen-a3c+loop+mapper max_episode_steps=500
 RUNS
