@@ -44,9 +44,10 @@ class Budget:
 _TABLE = {
     "smoke": Budget("smoke", eval_frames=4_000, eval_episodes_per_goal=5, train_frames=3_000, seeds=1,
                     minutes_per_chapter=1),  # chapter 6: 63 s, measured 17 Dec 2026 (benchmarks/results/chapters-smoke.json)
-    "book": Budget("book", eval_frames=40_000, eval_episodes_per_goal=30, train_frames=120_000, seeds=2,
-                   minutes_per_chapter=34),  # chapter 6: 27.9 min measured 17 Dec 2026, and its baseline
-                                             # cells added since, 5.6 min timed alone 18 Dec (README)
+    # one seed per live run: the chapters' live runs teach, the stored grids (3-5 seeds) give the spread;
+    # frames per run are kept, so a live agent learns what it did at two seeds
+    "book": Budget("book", eval_frames=40_000, eval_episodes_per_goal=30, train_frames=120_000, seeds=1,
+                   minutes_per_chapter=None),  # re-timed with benchmarks/bench_chapters.py (README)
     "full": Budget("full", eval_frames=200_000, eval_episodes_per_goal=100, train_frames=600_000, seeds=3,
                    minutes_per_chapter=None),  # 5 times book's training frames per live run; not timed
 }

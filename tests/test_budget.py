@@ -49,9 +49,14 @@ def test_budgets_grow():
     s, b, f = (budget.get(n) for n in budget.BUDGETS)
     for field in ("eval_frames", "eval_episodes_per_goal", "train_frames"):
         assert getattr(s, field) < getattr(b, field) < getattr(f, field), field
-    assert s.minutes_per_chapter <= 1 < b.minutes_per_chapter  # smoke: every chapter in about a minute
-    assert f.minutes_per_chapter is None and "not timed" in f.describe()  # full was never timed: no number
-    assert "up to about 34 min per chapter" in b.describe()
+    assert s.minutes_per_chapter <= 1  # smoke: every chapter in about a minute
+    assert 1 <= s.seeds <= b.seeds <= f.seeds
+    for x in (b, f):  # a time is printed only where one was measured
+        if x.minutes_per_chapter is None:
+            assert "not timed" in x.describe()
+        else:
+            assert x.minutes_per_chapter > s.minutes_per_chapter
+            assert f"up to about {x.minutes_per_chapter:g} min per chapter" in x.describe()
     with pytest.raises(AttributeError):
         s.seeds = 5  # frozen
 
