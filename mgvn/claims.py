@@ -507,7 +507,8 @@ def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict
     the best of them (the uniform walk, the policy shown another target, a walk with the
     policy's own action frequencies) and "helps" (C8b-d) on each model's success *above* its
     best control (``excess``): only that much can be the target's doing. Runs without stored
-    controls are judged on the success rate against the uniform walk.
+    controls are judged on the success rate against the uniform walk. Runs that relabel
+    (``GeneralisationConfig.mgcl``) are compared only with runs that relabel too, and their cells say so.
     """
     from .experiments import FIG8_LABELS, FIG8_METHODS, FIG8_POLICY
 
@@ -515,48 +516,50 @@ def fig8_claim_cells(results: Sequence[dict], policy: str | None = None) -> dict
     by: dict = {}
     for r in results:
         if r.get("held_out_eval"):
-            by.setdefault((int(r["config"]["rooms"]), r["config"]["method"]), []).append(r)
+            by.setdefault((int(r["config"]["rooms"]), r["config"]["method"], bool(r["config"].get("mgcl"))),
+                          []).append(r)
 
     def with_controls(rs):
         return policy == "sampling" and all(_controls(r) is not None for r in rs)
 
     def group(k, m, excess=False):
-        rs = by[(k, m)]
+        rs = by[(k, m, fam)]
         train = [_norm(r["final_eval"][policy]["episodes_per_2000_frames"],
                        r["final_eval"]["oracle"]["episodes_per_2000_frames"]) for r in rs]
         vals = [(_controls(r)["excess"] if excess else r["held_out_eval"][policy]["success_rate"]) for r in rs]
-        label = f"{FIG8_LABELS.get(m, m)} ({k} rooms{', above its controls' if excess else ''})"
-        return Group(("fig8", policy, k, m, excess), label, np.asarray(vals, dtype=float),
+        label = f"{FIG8_LABELS.get(m, m)}{mgcl} ({k} rooms{', above its controls' if excess else ''})"
+        return Group(("fig8", policy, k, m, fam, excess), label, np.asarray(vals, dtype=float),
                      float(np.mean(train)) >= FIG8_LEARNED_FRACTION, tuple(int(r["config"]["seed"]) for r in rs),
                      _wall(rs))
 
     def control_group(k, m):
-        rs = by[(k, m)]
+        rs = by[(k, m, fam)]
         best = with_controls(rs)
         vals = [(_best_control(r) if best else r["held_out_eval"]["random"]["success_rate"]) for r in rs]
-        return Group(("fig8", "control" if best else "random", k, m), f"{'best control' if best else 'random walk'} "
+        return Group(("fig8", "control" if best else "random", k, m, fam), f"{'best control' if best else 'random walk'} "
                      f"({k} rooms)", np.asarray(vals, dtype=float), False,
                      tuple(int(r["config"]["seed"]) for r in rs), _wall(rs))
 
     out: dict[str, list[Cell]] = {c: [] for c in ("C8a", "C8b", "C8c", "C8d")}
-    for k in sorted({k for k, _ in by}):
+    for fam, k in sorted({(f, k) for k, _, f in by}):
+        mgcl = ", MgCl" if fam else ""
         for m in ("gen-a3c", "gen-a3c+invdm"):
-            if (k, m) in by:
+            if (k, m, fam) in by:
                 gm = group(k, m)
-                out["C8a"].append(Cell("C8a", f"{k} rooms, {FIG8_LABELS[m]}", "success", "near",
+                out["C8a"].append(Cell("C8a", f"{k} rooms, {FIG8_LABELS[m]}{mgcl}", "success", "near",
                                        [(1.0, gm), (-1.0, control_group(k, m))], needs=[gm]))
 
         def pair(a, b):
-            excess = with_controls(by[(k, a)]) and with_controls(by[(k, b)])
+            excess = with_controls(by[(k, a, fam)]) and with_controls(by[(k, b, fam)])
             return [(1.0, group(k, a, excess)), (-1.0, group(k, b, excess))]
 
         for cid, m in (("C8b", "gen-a3c+loop"), ("C8c", "gen-a3c+mapper")):
-            if (k, m) in by and (k, "gen-a3c") in by:
-                out[cid].append(Cell(cid, f"{k} rooms", "success", "better", pair(m, "gen-a3c")))
+            if (k, m, fam) in by and (k, "gen-a3c", fam) in by:
+                out[cid].append(Cell(cid, f"{k} rooms{mgcl}", "success", "better", pair(m, "gen-a3c")))
         best = "gen-a3c+loop+mapper"
         for other in FIG8_METHODS[:-1]:
-            if (k, best) in by and (k, other) in by:
-                out["C8d"].append(Cell("C8d", f"{k} rooms, vs {FIG8_LABELS[other]}", "success", "better",
+            if (k, best, fam) in by and (k, other, fam) in by:
+                out["C8d"].append(Cell("C8d", f"{k} rooms{mgcl}, vs {FIG8_LABELS[other]}", "success", "better",
                                        pair(best, other)))
     return out
 

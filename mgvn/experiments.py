@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -594,6 +594,13 @@ FIG8_FRAMES_ARE_PLACEHOLDERS = False
 FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
 
 
+def fig8_model(result: Mapping) -> str:
+    """A Fig. 8 result's model as tables and figures name it: its method, with ``+mgcl`` where it relabels
+    (``GeneralisationConfig.mgcl``)."""
+    cfg = result["config"]
+    return cfg["method"] + ("+mgcl" if cfg.get("mgcl") else "")
+
+
 def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
     """Training hours of the Fig. 8 grid at ``frames`` per run, one run at a time.
 
@@ -664,13 +671,13 @@ def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1
 
 
 def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
-    """``(rooms, method) -> {"success": (mean, std, n), "random": mean, "oracle": mean}`` over seeds (held-out rooms)."""
+    """``(rooms, model) -> {"success": (mean, std, n), "random": mean, "oracle": mean}`` over seeds (held-out rooms)."""
     groups: dict = {}
     for r in results:
         ev = r.get("held_out_eval")
         if not ev:
             continue
-        groups.setdefault((int(r["config"]["rooms"]), r["config"]["method"]), []).append(ev)
+        groups.setdefault((int(r["config"]["rooms"]), fig8_model(r)), []).append(ev)
     out = {}
     for key, evs in groups.items():
         s = [e[policy]["success_rate"] for e in evs]
@@ -681,14 +688,14 @@ def fig8_cells(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
 
 
 def fig8_training_scores(results: Sequence[dict], policy: str = FIG8_POLICY) -> dict:
-    """``(rooms, method) -> (mean, std, n)`` over seeds of the score in the run's own training rooms, as a
+    """``(rooms, model) -> (mean, std, n)`` over seeds of the score in the run's own training rooms, as a
     fraction of the oracle's (episodes per 2000 frames, ``final_eval``), and ``"random"`` likewise: what
     :mod:`mgvn.claims` reads to decide whether a Fig. 8 model learned the task it trained on."""
     groups: dict = {}
     for r in results:
         if not r.get("held_out_eval"):
             continue
-        ev, key = r["final_eval"], (int(r["config"]["rooms"]), r["config"]["method"])
+        ev, key = r["final_eval"], (int(r["config"]["rooms"]), fig8_model(r))
         oracle = max(float(ev["oracle"]["episodes_per_2000_frames"]), 1e-9)
         groups.setdefault(key, []).append(float(ev[policy]["episodes_per_2000_frames"]) / oracle)
         groups.setdefault((key[0], "random"), []).append(float(ev["random"]["episodes_per_2000_frames"]) / oracle)

@@ -320,3 +320,55 @@ def test_with_stored_controls_c8_counts_only_success_above_them(tmp_path):
     assert "above its controls" in loop["methods"][0]
     c8a = _by(rec, "C8a", "4 rooms, A3C")  # 20% against its best control's 19%
     assert c8a["estimate"] == pytest.approx(0.01) and c8a["methods"][1].startswith("best control")
+
+
+def test_runs_that_relabel_are_compared_only_with_runs_that_relabel(tmp_path):
+    def mgcl(r):
+        r["config"]["mgcl"] = True
+        r["name"] = r["name"].replace("_seed", "_mgcl_seed")
+        return r
+
+    rs = []
+    for seed, j in enumerate((0.0, 0.01, -0.01)):
+        # plain: Loop 10 points above A3C; with MgCl: A3C+MgCl as good as Loop+MgCl
+        rs += [_fig8(4, "gen-a3c", seed, 0.20 + j, 0.5), _fig8(4, "gen-a3c+loop", seed, 0.30 + j, 0.6),
+               mgcl(_fig8(4, "gen-a3c", seed, 0.40 + j, 0.7)), mgcl(_fig8(4, "gen-a3c+loop", seed, 0.40 - j, 0.7))]
+    _write(tmp_path / "fig8", rs)
+    rec = judge(tmp_path)
+    plain, relabelled = _by(rec, "C8b", "4 rooms"), _by(rec, "C8b", "4 rooms, MgCl")
+    assert plain["estimate"] == pytest.approx(0.10) and plain["verdict"] == "reproduced"
+    assert relabelled["estimate"] == pytest.approx(0.0, abs=1e-9) and relabelled["verdict"] == "equivalent"
+    assert relabelled["methods"][0].startswith("A3C+Loop, MgCl (4 rooms")
+
+    from mgvn.experiments import fig8_cells, fig8_training_scores
+
+    cells = fig8_cells(rs)
+    assert cells[(4, "gen-a3c")]["success"][0] == pytest.approx(0.20)
+    assert cells[(4, "gen-a3c+mgcl")]["success"][0] == pytest.approx(0.40)
+    assert fig8_training_scores(rs)[(4, "gen-a3c+mgcl")][0] == pytest.approx(0.7)
+
+
+def test_the_transfer_figure_draws_a_point_and_a_control_per_run_with_controls():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from mgvn.viz import fig8_transfer
+
+    def controls(policy_train, policy_held, best):
+        return {"training": {"policy": policy_train, "random": 0.2},
+                "held_out": {"policy": policy_held, "random": 0.13, "shuffled_targets": best,
+                             "action_frequency_walk": 0.1, "best_control": "shuffled_targets",
+                             "excess": policy_held - best}}
+
+    rs = [_fig8(4, "gen-a3c", 0, 0.2, 0.5), _fig8(8, "gen-a3c+loop", 0, 0.3, 0.6), _fig8(8, "gen-a3c", 1, 0.2, 0.5)]
+    rs[0]["held_out_eval"]["controls"] = controls(0.6, 0.25, 0.15)
+    rs[1]["held_out_eval"]["controls"] = controls(0.7, 0.35, 0.30)  # rs[2] has none: left out
+    fig = fig8_transfer(rs, labels={"gen-a3c": "A3C", "gen-a3c+loop": "A3C+Loop"})
+    ax = fig.axes[0]
+    points = sorted((tuple(line.get_xdata()), tuple(line.get_ydata())) for line in ax.lines
+                    if line.get_marker() in ("o", "s"))
+    assert points == [((60.0,), (25.0,)), ((70.0,), (35.0,))]
+    strokes = sorted(tuple(line.get_ydata()) for line in ax.lines if len(line.get_xdata()) == 2
+                     and line.get_xdata()[0] == line.get_xdata()[1] and line.get_linestyle() == "-")
+    assert strokes == [(15.0, 25.0), (30.0, 35.0)]  # each point joined to its best control
+    assert [t.get_text() for t in ax.get_legend().get_texts()][:2] == ["A3C", "A3C+Loop"]

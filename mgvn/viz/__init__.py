@@ -4,7 +4,8 @@
   per-cell maps), :func:`record_episode`, :func:`show` / :func:`show_static`;
 - :mod:`mgvn.viz.server`: this kernel's meshcat server (loopback only, lazy, dies with the kernel);
 - :mod:`mgvn.viz.explorer`: :func:`explore`, the episode explorer that works in the static book;
-- :mod:`mgvn.viz.plots`: :func:`learning_curves`, :func:`top_down`, :func:`view_gallery`, :func:`claim_intervals`.
+- :mod:`mgvn.viz.plots`: :func:`learning_curves`, :func:`top_down`, :func:`view_gallery`, :func:`claim_intervals`,
+  :func:`fig8_transfer`.
 
 Names are imported on first use, so ``import mgvn.viz`` loads neither meshcat,
 ipywidgets nor matplotlib and starts nothing.
@@ -18,6 +19,7 @@ _EXPORTS = {
     "success_map": "meshcat_scene", "AGENT_COLORS": "plots",
     "explore": "explorer", "episode_panel": "explorer", "rollout": "explorer", "top_down_image": "explorer",
     "learning_curves": "plots", "top_down": "plots", "view_gallery": "plots", "claim_intervals": "plots",
+    "fig8_transfer": "plots",
 }
 
 __all__ = sorted(_EXPORTS)

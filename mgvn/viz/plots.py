@@ -321,3 +321,59 @@ def claim_intervals(records: Sequence[Mapping], ax=None, title: str | None = Non
             ax.set_title(title)
         fig.tight_layout()
     return fig
+
+
+def fig8_transfer(results: Sequence[Mapping], labels: Mapping[str, str] | None = None, ax=None,
+                  title: str | None = None):
+    """Fig. 8's test in the training rooms against the held-out rooms: one point a run, with its controls.
+
+    ``results``: result dicts whose ``held_out_eval["controls"]`` holds the test's controls
+    (:func:`mgvn.generalisation.controls.evaluate_controls`; others are skipped). x: the run's success under
+    the test protocol in its own training rooms; y: in the held-out rooms. A vertical stroke joins each
+    point to the best control's held-out success on the same episodes (open tick): above the tick is what
+    the target contributed. Dotted: the random walk in the training rooms (vertical) and the held-out ones
+    (horizontal). Colour: the model (``labels`` maps a result's model, :func:`mgvn.experiments.fig8_model`,
+    to its legend text); marker: the number of training rooms. Returns the figure.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    from ..experiments import fig8_model as run_label
+
+    runs = [r for r in results if (r.get("held_out_eval") or {}).get("controls")]
+    palette = plt.get_cmap("tab10")
+    markers = dict(zip(sorted({int(r["config"].get("rooms", 0)) for r in runs}), "osD^vP*X"))
+    models = list(dict.fromkeys(run_label(r) for r in runs))
+    labels = dict(labels or {})
+    with style():
+        if ax is None:
+            fig, ax = plt.subplots(figsize=(6.4, 4.6))
+        else:
+            fig = ax.figure
+        train_random, held_random = [], []
+        for r in runs:
+            c = r["held_out_eval"]["controls"]
+            x, y = 100 * c["training"]["policy"], 100 * c["held_out"]["policy"]
+            control = 100 * c["held_out"][c["held_out"]["best_control"]]
+            colour = palette(models.index(run_label(r)) % 10)
+            ax.plot([x, x], [control, y], color=colour, lw=1, alpha=0.7, zorder=2)
+            ax.plot([x], [control], "_", color=colour, ms=9, mew=1.5, zorder=2)
+            ax.plot([x], [y], markers[int(r["config"].get("rooms", 0))], color=colour, ms=6, zorder=3)
+            train_random.append(100 * c["training"]["random"])
+            held_random.append(100 * c["held_out"]["random"])
+        if runs:
+            ax.axvline(np.mean(train_random), color="k", ls=":", lw=1)
+            ax.axhline(np.mean(held_random), color="k", ls=":", lw=1)
+        ax.set(xlabel="success in its training rooms (%)", ylabel="success in the held-out rooms (%)")
+        handles = [Line2D([], [], color=palette(i % 10), marker="o", lw=0)
+                   for i, m in enumerate(models)]
+        handles += [Line2D([], [], color="k", marker=mk, lw=0, mfc="none") for mk in markers.values()]
+        names = [labels.get(m, m) for m in models] + [f"{k} rooms" for k in markers]
+        handles += [Line2D([], [], color="k", ls=":"), Line2D([], [], color="k", marker="_", lw=0, ms=9)]
+        names += ["random walk", "best control, held out"]
+        ax.legend(handles, names, fontsize=7, loc="upper left", frameon=True)
+        if title:
+            ax.set_title(title)
+        fig.tight_layout()
+    return fig
+
