@@ -322,6 +322,11 @@ def _add_classroom_parser(sub, debug: argparse.ArgumentParser) -> None:
     j.add_argument("--costs", action="store_true",
                    help="the inconclusive cells, cheapest to decide first: seeds, runs and hours that would decide each")
     j.add_argument("--json", action="store_true", help="every record as JSON")
+    x = sub.add_parser("export-agent", parents=[debug],
+                       help="a finished run's network as a small agent file the chapters load (mgvn.agents)")
+    x.add_argument("result", metavar="RESULT.json", help="the run's result file")
+    x.add_argument("checkpoint", metavar="CHECKPOINT.pt", help="its final checkpoint (<out>/checkpoints/<run>.final.pt)")
+    x.add_argument("out", metavar="AGENT.pt", help="the agent file to write (the committed ones: results/agents/)")
     c = sub.add_parser("classroom", parents=[debug], help="student notebooks of the chapters; grading of submissions")
     csub = c.add_subparsers(dest="classroom_cmd", required=True, metavar="{release,grade}")
     r = csub.add_parser("release", parents=[debug],
@@ -496,6 +501,12 @@ def _run(a) -> int:
         _run_fig8(a)
     elif a.cmd == "claims":
         _run_claims(a)
+    elif a.cmd == "export-agent":
+        from .agents import export_agent, load_agent
+
+        path = export_agent(a.result, a.checkpoint, a.out)
+        agent = load_agent(path)
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB): {agent.result_name}")
     elif a.cmd == "diagnose":
         import time
 
