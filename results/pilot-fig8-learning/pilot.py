@@ -51,6 +51,13 @@ def main():
     eval_frames = int(os.environ.get("EVAL_FRAMES", 4000))
     path = run_one(cfg, out, eval_frames=eval_frames)
     payload = json.loads(path.read_text())
+    if "controls" not in payload and "controls" in (payload.get("held_out_eval") or {}):
+        # the runner's held-out evaluation stores the controls already (mgvn.generalisation.train.held_out_eval)
+        payload["controls"] = payload["held_out_eval"]["controls"]
+        payload["pilot"] = {"name": name, "overrides": overrides, "command": " ".join(sys.argv)}
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(payload, indent=1))
+        os.replace(tmp, path)
     if "controls" not in payload:
         d = load_checkpoint(final_checkpoint_path(out, cfg))
         net = network(cfg)
