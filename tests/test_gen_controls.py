@@ -99,3 +99,17 @@ def test_evaluate_controls_on_a_network_is_json_and_its_policy_rate_is_the_held_
         assert s["excess"] == pytest.approx(s["policy"] - max(s[k] for k in controls.CONTROLS))
         assert 0.9 < s["policy_entropy_of_ln3"] <= 1.0  # an untrained policy is near uniform
         assert s["episodes"] == 30
+
+
+def test_the_controls_table_has_a_row_per_room_set_with_the_excess_in_points():
+    from mgvn.generalisation.controls import controls_table
+
+    part = lambda pol, best: {"policy": pol, "random": 0.13, "shuffled_targets": best, "action_frequency_walk": 0.1,
+                              "oracle": 1.0, "policy_entropy_of_ln3": 0.9, "excess": pol - best,
+                              "per_room": {"a": {}, "b": {}}}
+    text = controls_table({"protocol": {"episodes_per_goal": 20, "max_steps": 150, "policy": "sampling"},
+                           "training": part(0.5, 0.2), "held_out": part(0.18, 0.15)})
+    lines = text.splitlines()
+    assert lines[2].startswith("| training (2) | 50.0% | 13.0% | 20.0% | 10.0% | 100% | 0.900 | +30.0 |")
+    assert lines[3].startswith("| held out (2) | 18.0% | 13.0% | 15.0% |") and lines[3].endswith("| +3.0 |")
+    assert "at most 150 actions, the policy sampling" in text

@@ -237,3 +237,25 @@ def evaluate_controls(policy, training_rooms: Sequence, held_out_rooms: Sequence
                 "num_goals": num_goals, "goal_seed": int(goal_seed), "seed": int(seed),
                 "shuffled_targets_seed": int(seed) + 1, "controls": list(CONTROLS)}
     return {"protocol": protocol, "training": one_set(training_rooms), "held_out": one_set(held)}
+
+
+CONTROL_LABELS = {"random": "random walk", "shuffled_targets": "shown another target",
+                  "action_frequency_walk": "walk with its action frequencies"}
+
+
+def controls_table(result: dict) -> str:
+    """:func:`evaluate_controls`'s result as a Markdown table: one row for the training rooms, one for the held-out
+    rooms; success rates of the policy, each control and the oracle, the policy's entropy over ln 3, and its
+    excess over the best control (in points)."""
+    head = ("| rooms | policy | " + " | ".join(CONTROL_LABELS[k] for k in CONTROLS)
+            + " | oracle | entropy / ln 3 | above the best control |\n|---|" + "---|" * (len(CONTROLS) + 5))
+    rows = []
+    for part, name in (("training", "training"), ("held_out", "held out")):
+        s = result[part]
+        ent = "n/a" if s.get("policy_entropy_of_ln3") is None else f"{s['policy_entropy_of_ln3']:.3f}"
+        rows.append(f"| {name} ({len(s['per_room'])}) | {s['policy']:.1%} | "
+                    + " | ".join(f"{s[k]:.1%}" for k in CONTROLS)
+                    + f" | {s['oracle']:.0%} | {ent} | {100 * s['excess']:+.1f} |")
+    p = result["protocol"]
+    return (head + "\n" + "\n".join(rows) + f"\n\n*{p['episodes_per_goal']} episodes per target from seeded "
+            f"random starts, at most {p['max_steps']} actions, the policy {p['policy']}.*")
