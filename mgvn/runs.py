@@ -268,11 +268,23 @@ def provenance() -> dict:
             "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")}
 
 
+THREADS_ENV = "MGVN_THREADS"
+"""Environment variable capping every learner's torch threads (the book's build sets it to the cores per
+kernel when it executes chapters side by side)."""
+
+
+def thread_cap() -> int | None:
+    """The cap of :data:`THREADS_ENV` (a positive integer), or None where it is unset or not one."""
+    v = os.environ.get(THREADS_ENV, "").strip()
+    return int(v) if v.isdigit() and int(v) > 0 else None
+
+
 def threads_for(num_workers: int, threads_per_worker: int) -> int:
-    """torch threads of one learner: ``threads_per_worker``, or (0) the cores shared among ``num_workers``."""
-    if threads_per_worker > 0:
-        return threads_per_worker
-    return max(1, (os.cpu_count() or 1) // num_workers)
+    """torch threads of one learner: ``threads_per_worker``, or (0) the cores shared among ``num_workers``;
+    at most :func:`thread_cap` where ``MGVN_THREADS`` is set."""
+    n = threads_per_worker if threads_per_worker > 0 else max(1, (os.cpu_count() or 1) // num_workers)
+    cap = thread_cap()
+    return n if cap is None else min(n, cap)
 
 
 class ResultFileError(ValueError):

@@ -98,3 +98,16 @@ def test_the_command_line_saves_a_budget_that_a_new_kernel_reads(own_config_dir)
     gone = subprocess.run([sys.executable, "-m", "mgvn", "budget", "--unset"], env=env, capture_output=True, text=True)
     assert gone.returncode == 0 and "MGVN_BUDGET=book" in gone.stdout
     assert not (own_config_dir / "mgvn" / "budget").exists()
+
+
+def test_mgvn_threads_caps_every_learners_torch_threads(monkeypatch):
+    from mgvn.runs import threads_for
+
+    monkeypatch.delenv("MGVN_THREADS", raising=False)
+    cores = os.cpu_count() or 1
+    assert threads_for(1, 0) == cores and threads_for(1, 3) == 3 and threads_for(2, 0) == max(1, cores // 2)
+    monkeypatch.setenv("MGVN_THREADS", "1")
+    assert threads_for(1, 0) == 1 and threads_for(1, 3) == 1 and threads_for(4, 0) == 1
+    for bad in ("0", "-2", "two", ""):  # not a positive integer: no cap
+        monkeypatch.setenv("MGVN_THREADS", bad)
+        assert threads_for(1, 3) == 3

@@ -37,7 +37,8 @@ is not in the cache and executes them side by side (``MGVN_BOOK_JOBS`` processes
 default 2), the longest first by their last run time, storing each into the cache as
 myst-nb would (same reader, so the same hash). Their kernels run with
 ``OMP_WAIT_POLICY=PASSIVE`` (unless set): side by side, spinning OpenMP threads would slow
-both kernels many times over. Sphinx's read then finds them there.
+both kernels many times over; and with ``MGVN_THREADS`` (unless set) at the cores per kernel,
+which caps every learner's torch threads (:func:`mgvn.runs.threads_for`). Sphinx's read then finds them there.
 A notebook that fails stops the build with its traceback when
 ``nb_execution_raise_on_error`` is set.
 """
@@ -155,6 +156,10 @@ def _execute(task):
     # take the cores from the other kernel; measured here, two kernels of 2 torch threads each ran
     # a small network at 8-13 steps/s with the default and about 200 with PASSIVE
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    # and each kernel takes its share of the cores (mgvn.runs.threads_for reads MGVN_THREADS): two
+    # kernels of 2 torch threads each on 2 cores ran chapters 5 and 6 two to four times slower than alone
+    jobs = max(1, int(os.environ.get("MGVN_BOOK_JOBS", "2")))
+    os.environ.setdefault("MGVN_THREADS", str(max(1, (os.cpu_count() or 1) // jobs)))
     with (tempfile.TemporaryDirectory() if cwd is None else contextlib.nullcontext(cwd)) as where:
         result = single_nb_execution(nb, cwd=where, allow_errors=allow_errors, timeout=timeout,
                                      meta_override=True)
