@@ -60,3 +60,23 @@ def test_a_checkpoint_of_another_run_or_a_file_that_is_no_agent_is_refused(finis
         load_agent(tmp_path / "junk.pt")
     with pytest.raises(FileNotFoundError, match="no such agent file"):
         load_agent(tmp_path / "missing.pt")
+
+
+def test_every_committed_agent_loads_and_belongs_to_its_stored_result():
+    import dataclasses
+
+    from mgvn.agents import AGENTS_DIR, config_from_stored
+    from mgvn.runs import read_result
+
+    files = sorted(AGENTS_DIR.glob("*.pt"))
+    assert files, f"no agent file in {AGENTS_DIR}"  # chapter 6 loads one
+    results = {p.stem: p for p in AGENTS_DIR.parent.glob("*/*.json")}
+    for path in files:
+        agent = load_agent(path)
+        assert agent.result_name in results, f"{path.name}: no stored result {agent.result_name}.json"
+        stored = read_result(results[agent.result_name])
+        cfg, _ = config_from_stored(stored["config"], stored)
+        assert dataclasses.asdict(agent.config) == dataclasses.asdict(cfg)
+        assert agent.final_eval == stored["final_eval"]
+        assert agent.source["frames"] == stored["frames"]
+        assert not any(torch.isnan(v).any() for v in agent.net.state_dict().values() if v.is_floating_point())

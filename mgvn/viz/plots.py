@@ -311,6 +311,7 @@ def claim_intervals(records: Sequence[Mapping], ax=None, title: str | None = Non
                             fontsize=8, color=(0.35, 0.35, 0.35))
         labels = [(f"{r['claim']} {r['cell']}" if r["cell"] != "all" else r["claim"]) for r in rows]
         ax.set_yticks(range(len(rows))[::-1])
+        ax.set_ylim(-0.8, len(rows) - 0.2)  # half a row of room above and below: no label on an axis
         ax.set_yticklabels([t if len(t) <= label_width else t[:label_width - 1] + "…" for t in labels], fontsize=8)
         ax.set_xlabel("difference, % of the oracle (Fig. 8: points of success)")
         ax.grid(axis="y", alpha=0)
