@@ -59,7 +59,7 @@ def export_agent(result_path: str | Path, checkpoint_path: str | Path, out_path:
     from .evaluation import read_checkpoint
 
     result = read_result(result_path)
-    ckpt = read_checkpoint(checkpoint_path)
+    ckpt = read_checkpoint(checkpoint_path, scene_learner=False)  # any learner's; the result names which
     cfg, spec = config_from_stored(result["config"], result)
     mine, _ = config_from_stored(ckpt["config"], {"config": ckpt["config"], "learner": result.get("learner")})
     if dataclasses.asdict(mine) != dataclasses.asdict(cfg):

@@ -290,8 +290,11 @@ class NetworkPolicy:
 CHECKPOINT_KEYS = ("model", "config")  # what evaluating a checkpoint of mgvn.a3c.train needs
 
 
-def read_checkpoint(path) -> dict:
+def read_checkpoint(path, scene_learner: bool = True) -> dict:
     """A training checkpoint (:func:`mgvn.runs.load_checkpoint`) with its ``config`` parsed to a dict.
+
+    ``scene_learner``: the config must be one of the scene learners' (A3C and the baselines, which name
+    a ``scene``); ``False`` takes any learner's, such as the generalisation learner's (``rooms``).
 
     Raises ``FileNotFoundError`` for a missing file and ``ValueError`` naming the
     file and the problem for anything else: not a regular file (checked before it
@@ -345,7 +348,8 @@ def read_checkpoint(path) -> dict:
         config = json.loads(d["config"])
     except (TypeError, ValueError):
         config = None
-    if not isinstance(config, dict) or not isinstance(config.get("scene"), str) or not isinstance(d["model"], dict):
+    if not isinstance(config, dict) or (scene_learner and not isinstance(config.get("scene"), str)) \
+            or not isinstance(d["model"], dict):
         raise ValueError(f"{path}: not an mgvn training checkpoint (its 'config' is not the JSON of an A3CConfig "
                          "or its 'model' is not a state dict)")
     return {**d, "config": config}

@@ -70,13 +70,19 @@ def test_every_committed_agent_loads_and_belongs_to_its_stored_result():
 
     files = sorted(AGENTS_DIR.glob("*.pt"))
     assert files, f"no agent file in {AGENTS_DIR}"  # chapter 6 loads one
-    results = {p.stem: p for p in AGENTS_DIR.parent.glob("*/*.json")}
+    results: dict[str, list] = {}  # a pilot's folders may hold runs of one name (a rerun beside its first run)
+    for p in AGENTS_DIR.parent.glob("**/*.json"):
+        results.setdefault(p.stem, []).append(p)
     for path in files:
         agent = load_agent(path)
         assert agent.result_name in results, f"{path.name}: no stored result {agent.result_name}.json"
-        stored = read_result(results[agent.result_name])
-        cfg, _ = config_from_stored(stored["config"], stored)
-        assert dataclasses.asdict(agent.config) == dataclasses.asdict(cfg)
-        assert agent.final_eval == stored["final_eval"]
+        owners = []
+        for candidate in results[agent.result_name]:
+            stored = read_result(candidate)
+            cfg, _ = config_from_stored(stored["config"], stored)
+            if dataclasses.asdict(agent.config) == dataclasses.asdict(cfg) and agent.final_eval == stored["final_eval"]:
+                owners.append(candidate)
+        assert owners, f"{path.name}: no stored {agent.result_name}.json with its configuration and final_eval"
+        assert agent.source["result"] in {p.name for p in owners}
         assert agent.source["frames"] == stored["frames"]
         assert not any(torch.isnan(v).any() for v in agent.net.state_dict().values() if v.is_floating_point())

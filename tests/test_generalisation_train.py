@@ -224,6 +224,14 @@ def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_pat
     assert controls["held_out"]["excess"] == pytest.approx(controls["held_out"]["policy"] - controls["held_out"][best])
     assert payload["scenes"] == ["Bathroom-0"] and (tmp_path / "checkpoints" / f"{first['run']}.final.pt").exists()
     assert attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)["status"] == "done"  # skipped
+    from mgvn.agents import export_agent, load_agent  # its network exported as an agent (chapter 7 loads one)
+
+    ckpt = tmp_path / "checkpoints" / f"{first['run']}.final.pt"
+    agent = load_agent(export_agent(tmp_path / f"{first['run']}.json", ckpt, tmp_path / "agent.pt"))
+    assert agent.config == cfg and agent.result_name == first["run"] and agent.final_eval == payload["final_eval"]
+    trained = torch.load(ckpt, weights_only=True)["model"]
+    for k, v in agent.net.state_dict().items():  # float16 rounding of the trained weights, nothing else
+        torch.testing.assert_close(v, trained[k].to(v.dtype), rtol=1e-3, atol=1e-4)
     cells = fig8_claim_cells(load_results(tmp_path))
     assert all(not c for c in cells.values())  # gen-a3c+loop alone is no cell of any C8 claim
 
