@@ -110,6 +110,7 @@ def test_the_controls_table_has_a_row_per_room_set_with_the_excess_in_points():
     text = controls_table({"protocol": {"episodes_per_goal": 20, "max_steps": 150, "policy": "sampling"},
                            "training": part(0.5, 0.2), "held_out": part(0.18, 0.15)})
     lines = text.splitlines()
+    assert lines[0].count("|") == lines[1].count("|") == lines[2].count("|") == 9  # 8 columns in every row
     assert lines[2].startswith("| training (2) | 50.0% | 13.0% | 20.0% | 10.0% | 100% | 0.900 | +30.0 |")
     assert lines[3].startswith("| held out (2) | 18.0% | 13.0% | 15.0% |") and lines[3].endswith("| +3.0 |")
     assert "at most 150 actions, the policy sampling" in text

@@ -248,7 +248,7 @@ def controls_table(result: dict) -> str:
     rooms; success rates of the policy, each control and the oracle, the policy's entropy over ln 3, and its
     excess over the best control (in points)."""
     head = ("| rooms | policy | " + " | ".join(CONTROL_LABELS[k] for k in CONTROLS)
-            + " | oracle | entropy / ln 3 | above the best control |\n|---|" + "---|" * (len(CONTROLS) + 5))
+            + " | oracle | entropy / ln 3 | above the best control |\n|---|" + "---|" * (len(CONTROLS) + 4))
     rows = []
     for part, name in (("training", "training"), ("held_out", "held out")):
         s = result[part]
