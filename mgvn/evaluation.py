@@ -350,6 +350,7 @@ def read_checkpoint(path, scene_learner: bool = True) -> dict:
         config = None
     if not isinstance(config, dict) or (scene_learner and not isinstance(config.get("scene"), str)) \
             or not isinstance(d["model"], dict):
-        raise ValueError(f"{path}: not an mgvn training checkpoint (its 'config' is not the JSON of an A3CConfig "
+        wanted = "an A3CConfig" if scene_learner else "a learner's configuration"
+        raise ValueError(f"{path}: not an mgvn training checkpoint (its 'config' is not the JSON of {wanted} "
                          "or its 'model' is not a state dict)")
     return {**d, "config": config}

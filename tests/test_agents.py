@@ -84,5 +84,6 @@ def test_every_committed_agent_loads_and_belongs_to_its_stored_result():
                 owners.append(candidate)
         assert owners, f"{path.name}: no stored {agent.result_name}.json with its configuration and final_eval"
         assert agent.source["result"] in {p.name for p in owners}
+        stored = read_result(owners[0])
         assert agent.source["frames"] == stored["frames"]
         assert not any(torch.isnan(v).any() for v in agent.net.state_dict().values() if v.is_floating_point())
