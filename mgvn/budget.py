@@ -47,7 +47,7 @@ _TABLE = {
     # one seed per live run: the chapters' live runs teach, the stored grids (3-5 seeds) give the spread;
     # frames per run are kept, so a live agent learns what it did at two seeds
     "book": Budget("book", eval_frames=40_000, eval_episodes_per_goal=30, train_frames=120_000, seeds=1,
-                   minutes_per_chapter=5),  # chapter 4: 267 s alone, 22 Dec 2026 (benchmarks/results/chapters-book.json)
+                   minutes_per_chapter=5),  # the longest, chapter 6: 238 s alone (benchmarks/results/chapters-book.json)
     "full": Budget("full", eval_frames=200_000, eval_episodes_per_goal=100, train_frames=600_000, seeds=3,
                    minutes_per_chapter=None),  # 5 times book's training frames per live run; only chapter 1 timed (README)
 }

@@ -24,11 +24,6 @@ for seed in 3 4; do
         [ -f "$REPO/results/fig6/$name" ] && continue
         ( cd "$FROZEN" && flock "$LOCK" "$PY" -m mgvn fig6 --out results/fig6 --scenes "$scene" --goals "$goals" \
               --methods "$method" --first-seed "$seed" --seeds 1 --workers 2 --envs-per-worker 8 )
-        cp "$FROZEN/results/fig6/$name" "$REPO/results/fig6/$name"
-        for i in 1 2 3 4 5 6; do  # another commit may hold the index for a moment
-            ( cd "$REPO" && git add "results/fig6/$name" && \
-              git commit -q -m "fig6: $scene $goals goals $method seed $seed" -- "results/fig6/$name" ) && break
-            sleep 5
-        done
+        bash "$REPO/scripts/land_result.sh" "$FROZEN" "results/fig6/$name" "fig6: $scene $goals goals $method seed $seed"
     done <<< "$RUNS"
 done

@@ -24,11 +24,5 @@ while IFS='|' read -r opts stem; do
     # shellcheck disable=SC2086  # opts is a list of options
     ( cd "$FROZEN" && flock "$LOCK" "$PY" -m mgvn fig7 --out results/fig7 $opts \
           --first-seed "$SEED" --seeds 1 --workers 2 --envs-per-worker 8 )
-    [ -f "$FROZEN/results/fig7/$name" ] || { echo "extra_seeds: $name was not written" >&2; exit 1; }
-    cp "$FROZEN/results/fig7/$name" "$REPO/results/fig7/$name"
-    for i in 1 2 3 4 5 6; do  # another commit may hold the index for a moment
-        ( cd "$REPO" && git add "results/fig7/$name" && \
-          git commit -q -m "fig7: $stem seed $SEED (C6c)" -- "results/fig7/$name" ) && break
-        sleep 5
-    done
+    bash "$REPO/scripts/land_result.sh" "$FROZEN" "results/fig7/$name" "fig7: $stem seed $SEED (C6c)"
 done <<< "$RUNS"
