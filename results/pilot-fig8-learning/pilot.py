@@ -3,8 +3,9 @@
     python results/pilot-fig8-learning/pilot.py NAME METHOD FRAMES [FIELD=VALUE ...]
 
 trains ``GeneralisationConfig(method=METHOD, rooms=4, envs=16, seed=SEED, total_frames=FRAMES,
-FIELD=VALUE...)`` through the project's runner (:func:`mgvn.runner.run_one`: the result JSON with
-its training curve, ``final_eval`` in the training rooms with oracle and random, ``held_out_eval``
+FIELD=VALUE...)`` (``rooms=8`` or ``envs=64`` among the FIELD=VALUE replace those two) through
+the project's runner (:func:`mgvn.runner.run_one`: the result JSON with its training curve,
+``final_eval`` in the training rooms with oracle and random, ``held_out_eval``
 and provenance) into ``results/pilot-fig8-learning/NAME/``, then loads the trained network from
 its final checkpoint and adds ``controls`` (:func:`mgvn.generalisation.controls.evaluate_controls`:
 the test protocol in the training and the held-out rooms, with the random walk, shuffled targets
@@ -45,7 +46,8 @@ def main():
     seed = int(os.environ.get("SEED", 20))
     if seed < 5:
         sys.exit("seeds 0-4 are the grids': use 20 or higher")
-    cfg = GeneralisationConfig(method=method, rooms=4, envs=16, seed=seed, total_frames=frames, **overrides).validate()
+    settings = {"rooms": 4, "envs": 16, **overrides}  # FIELD=VALUE may change the rooms and environments too
+    cfg = GeneralisationConfig(method=method, seed=seed, total_frames=frames, **settings).validate()
     out = HERE / name
     t0 = time.time()
     eval_frames = int(os.environ.get("EVAL_FRAMES", 4000))
