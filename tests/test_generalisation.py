@@ -215,3 +215,40 @@ def test_initialisation():
     assert build_variant("a3c", feature_dim=D, init="pytorch").pair_fc1.bias.detach().abs().sum() > 0
     with pytest.raises(ValueError, match="unknown init"):
         build_variant("a3c", feature_dim=D, init="xavier")
+
+
+def test_feature_policy_acts_as_the_network_steps_and_follows_new_weights():
+    """FeaturePolicy's table look-ups (GeneralisationNet.state_tables) give net.step's logits, resets and previous
+    actions included, and a change of the weights (an optimizer's in-place step) rebuilds the tables."""
+    import numpy as np
+    import torch
+
+    from mgvn.generalisation.net import build_variant
+    from mgvn.generalisation.train import FeaturePolicy
+    from mgvn.features import scene_features
+    from mgvn.scenes.graph import load_scene
+
+    room = load_scene("Bathroom", 0)
+    feats = torch.tensor(scene_features(room, "efficientnet-lite0"))
+    rng = np.random.default_rng(3)
+    for variant in ("a3c", "a3c+loop+mapper"):
+        torch.manual_seed(1)
+        net = build_variant(variant)
+        pol = FeaturePolicy(net, room, greedy=False)
+        B = 6
+        state, prev, reset = net.initial_state(B), torch.full((B,), -1), torch.ones(B, dtype=torch.bool)
+        for t in range(12):
+            if t == 6:  # new weights mid-episode: the policy must not act on stale tables
+                with torch.no_grad():
+                    for p in net.parameters():
+                        p.mul_(1.1)
+            s, g = rng.integers(0, room.num_states, B), rng.integers(0, room.num_states, B)
+            with torch.no_grad():
+                ref, _, _, state = net.step(feats[s], feats[g], prev, state, reset)
+            got = pol._logits(s, g)
+            assert torch.allclose(got, ref, atol=1e-5), (variant, t)
+            assert pol.last_logits is got
+            prev = torch.from_numpy(rng.integers(0, 3, B))
+            pol.prev_action = prev.clone()
+            reset = torch.from_numpy(rng.random(B) < 0.3)
+            pol.reset(reset.numpy())

@@ -66,21 +66,6 @@ class FrequencyWalk:
         return np.tile(self.freqs, (len(states), 1))
 
 
-class _LogitRecorder:
-    """Stands in for a :class:`~.net.GeneralisationNet` inside a policy and keeps each step's logits."""
-
-    def __init__(self, net):
-        self._net, self.logits = net, None
-
-    def step(self, *args, **kwargs):
-        out = self._net.step(*args, **kwargs)
-        self.logits = out[0]
-        return out
-
-    def __getattr__(self, name):
-        return getattr(self._net, name)
-
-
 def _entropy(logits: torch.Tensor) -> np.ndarray:
     logp = torch.log_softmax(logits.float(), -1)
     return (-(logp.exp() * logp).sum(-1)).numpy().astype(np.float64)
@@ -93,7 +78,7 @@ def run_test_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_
     ``shown_goals: (E,)``: the target each episode's policy is shown (default: its own); the
     episode still succeeds only on its own target. Returns the episodes' outcome and
     ``{"action_counts": (3,) actions taken while episodes ran, "entropy": mean policy entropy over
-    those steps (nats; None when the policy exposes no logits)}``.
+    those steps (nats; None unless the policy keeps its last logits as ``last_logits``)}``.
     """
     rng = np.random.default_rng(seed)
     goals = np.repeat(np.asarray(goals, dtype=np.int64), episodes_per_goal)
@@ -107,30 +92,24 @@ def run_test_episodes(scene: SceneGraph, policy, goals: Sequence[int], episodes_
     done = np.zeros(len(goals), dtype=bool)
     length = np.zeros(len(goals), dtype=np.int64)
     counts = np.zeros(3, dtype=np.int64)
-    recorder = None
-    if hasattr(policy, "net") and hasattr(policy.net, "step"):
-        recorder = policy.net = _LogitRecorder(policy.net)
+    records = hasattr(policy, "last_logits")  # a policy that keeps its last step's logits (FeaturePolicy)
     ent_sum, ent_n = 0.0, 0
-    try:
-        policy.reset(np.ones(len(goals), dtype=bool))
-        for _ in range(max_steps):
-            if recorder is not None:
-                recorder.logits = None
-            a = np.asarray(policy.act(state, shown, rng))
-            active = ~done
-            counts += np.bincount(a[active], minlength=3)[:3]
-            if recorder is not None and recorder.logits is not None:
-                h = _entropy(recorder.logits)
-                ent_sum += float(h[active].sum())
-                ent_n += int(active.sum())
-            state = np.where(done, state, scene.transitions[state, a])
-            length += ~done
-            done |= state == goals
-            if done.all():
-                break
-    finally:
-        if recorder is not None:
-            policy.net = recorder._net
+    policy.reset(np.ones(len(goals), dtype=bool))
+    for _ in range(max_steps):
+        if records:
+            policy.last_logits = None
+        a = np.asarray(policy.act(state, shown, rng))
+        active = ~done
+        counts += np.bincount(a[active], minlength=3)[:3]
+        if records and policy.last_logits is not None:
+            h = _entropy(policy.last_logits)
+            ent_sum += float(h[active].sum())
+            ent_n += int(active.sum())
+        state = np.where(done, state, scene.transitions[state, a])
+        length += ~done
+        done |= state == goals
+        if done.all():
+            break
     return (EpisodeStats(goals, start, done, length, shortest),
             {"action_counts": counts, "entropy": ent_sum / ent_n if ent_n else None})
 

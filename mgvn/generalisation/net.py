@@ -41,7 +41,7 @@ from ..nets import NUM_ACTIONS
 from .loop_closure import LoopClosureHead, one_hot_actions
 from .matching import MatchingHead
 
-__all__ = ["GeneralisationNet", "GoalFree", "Inputs", "RecurrentState", "VARIANTS", "build_variant"]
+__all__ = ["GeneralisationNet", "GoalFree", "Inputs", "RecurrentState", "StateTables", "VARIANTS", "build_variant"]
 
 # The models of Fig. 8 (Sec. V-D): which auxiliary heads each has.
 VARIANTS = {
@@ -177,6 +177,37 @@ class GeneralisationNet(nn.Module):
         return Inputs(proj(rows, self.lstm.weight_ih, self.lstm.bias_ih, 0),
                       proj(rows, self.pair_fc1.weight[:, :D], self.pair_fc1.bias, 1), x_loop)
 
+    @torch.no_grad()
+    def state_tables(self, feats: torch.Tensor) -> "StateTables":
+        """Every state's input projections and target projection at the current weights: ``feats: (N, D)`` ->
+        :class:`StateTables`, for acting with :meth:`act_from_tables` while the weights stay as they are."""
+        D = self.feature_dim
+        loop = loop_actions = None
+        if self.loop is not None:
+            w = self.loop.lstm.weight_ih
+            loop = torch.addmm(self.loop.lstm.bias_ih, feats, w[:, :D].t())
+            loop_actions = torch.cat([torch.zeros(1, w.shape[0]), w[:, D:].t()])  # row 0: no previous action
+        return StateTables(torch.addmm(self.lstm.bias_ih, feats, self.lstm.weight_ih.t()),
+                           torch.addmm(self.pair_fc1.bias, feats, self.pair_fc1.weight[:, :D].t()),
+                           self.goal_projection(feats), loop, loop_actions)
+
+    @torch.no_grad()
+    def act_from_tables(self, tables: "StateTables", states: torch.Tensor, goals: torch.Tensor,
+                        prev_action: torch.Tensor | None, state: RecurrentState, reset: torch.Tensor | None = None):
+        """:meth:`step` for ``states, goals: (B,)`` row indices of ``tables`` (:meth:`state_tables`): the same outputs
+        (up to the order of float sums), with the layers that read the views looked up instead of computed."""
+        x_loop = None
+        if self.loop is not None:
+            if prev_action is None:
+                raise ValueError("the loop head needs prev_action (B,) long, -1 where there is none")
+            if reset is not None:
+                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            x_loop = (tables.loop[states] + tables.loop_actions[prev_action.clamp(min=-1) + 1]).unsqueeze(0)
+        x = Inputs(tables.lstm[states].unsqueeze(0), tables.pair[states].unsqueeze(0), x_loop)
+        logits, value, loop_logits, state = self._unroll_inputs(x, tables.goal[goals].unsqueeze(0), state,
+                                                                None if reset is None else reset.unsqueeze(0))
+        return logits[0], value[0], None if loop_logits is None else loop_logits[0], state
+
     def act(self, f_s: torch.Tensor, g_proj: torch.Tensor, prev_action: torch.Tensor | None, state: RecurrentState,
             reset: torch.Tensor | None = None):
         """:meth:`step` with the target given as ``g_proj = goal_projection(f_g): (B, 512)``; the same outputs,
@@ -310,6 +341,21 @@ class Inputs(NamedTuple):
     lstm: torch.Tensor
     pair: torch.Tensor
     loop: torch.Tensor | None = None
+
+
+class StateTables(NamedTuple):
+    """Each state's projections at fixed weights (:meth:`GeneralisationNet.state_tables`), rows = state ids.
+
+    ``lstm: (N, 4H)`` and ``pair: (N, 512)`` as :class:`Inputs`; ``goal: (N, 512)`` the target half of the first
+    pair layer for each state as a target; ``loop: (N, 4H)`` the loop LSTM's ``W_ih f_s + b_ih`` without its
+    action columns, which are ``loop_actions: (4, 4H)`` (row 0: no previous action, rows 1-3: actions 0-2).
+    """
+
+    lstm: torch.Tensor
+    pair: torch.Tensor
+    goal: torch.Tensor
+    loop: torch.Tensor | None = None
+    loop_actions: torch.Tensor | None = None
 
 
 class _Reused(torch.autograd.Function):

@@ -652,13 +652,20 @@ def train(cfg: GeneralisationConfig, checkpoint: str | Path | None = None, progr
 # ------------------------------------------------------------------ acting and testing
 
 class FeaturePolicy:
-    """A trained :class:`GeneralisationNet` as a policy (:mod:`mgvn.evaluation`) in one room: greedy or sampling."""
+    """A trained :class:`GeneralisationNet` as a policy (:mod:`mgvn.evaluation`) in one room: greedy or sampling.
+
+    Acting reads each view's input projections from a table over the room's states
+    (:meth:`GeneralisationNet.state_tables`), built at the network's weights when it first acts and
+    rebuilt should they change; :attr:`last_logits` holds the last step's ``(B, 3)`` logits.
+    """
 
     def __init__(self, net: GeneralisationNet, scene: SceneGraph, greedy: bool = True, branch=None,
                  backbone: str | None = None):
         self.net, self.greedy = net.eval(), greedy
         self.feats = torch.tensor(scene_features(scene, backbone or getattr(net, "backbone", "efficientnet-lite0")))
         self.state, self.prev_action, self.reset_mask = None, None, None
+        self.last_logits: torch.Tensor | None = None
+        self._tables, self._weights_version, self._params = None, None, list(net.parameters())
 
     @classmethod
     def make(cls, net, scene, greedy=True, branch=None):
@@ -673,15 +680,22 @@ class FeaturePolicy:
         else:
             self.reset_mask = self.reset_mask | mask
 
+    def _current_tables(self):
+        version = [(id(p), p._version) for p in self._params]  # in-place updates bump _version
+        if self._tables is None or version != self._weights_version:
+            self._tables, self._weights_version = self.net.state_tables(self.feats), version
+        return self._tables
+
     @torch.no_grad()
     def _logits(self, states, goals):
         if self.state is None or len(self.state.h_s) != len(states):
             self.reset(np.ones(len(states), dtype=bool))
         s = torch.as_tensor(np.asarray(states, dtype=np.int64))
         g = torch.as_tensor(np.asarray(goals, dtype=np.int64))
-        logits, _, _, self.state = self.net.step(self.feats[s], self.feats[g], self.prev_action, self.state,
-                                                 self.reset_mask)
+        logits, _, _, self.state = self.net.act_from_tables(self._current_tables(), s, g, self.prev_action,
+                                                            self.state, self.reset_mask)
         self.reset_mask = torch.zeros(len(states), dtype=torch.bool)
+        self.last_logits = logits
         return logits
 
     def act(self, states, goals, rng: np.random.Generator) -> np.ndarray:
