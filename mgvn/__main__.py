@@ -305,6 +305,9 @@ def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
                    help=f"numbers of training rooms (default {' '.join(map(str, FIG8_ROOM_COUNTS))})")
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG8_METHODS))
     g.add_argument("--envs", type=positive_int, default=16, help="environments of each run (at least its rooms)")
+    g.add_argument("--mgcl", action="store_true",
+                   help="train every model with multigoal co-learning (GeneralisationConfig.mgcl; a deviation from "
+                        "Fig. 8's models, see results/pilot-fig8-learning)")
     _add_grid_common_args(g, "torch threads of every run (0: all cores); speed only, not part of a run's identity")
     _add_eval_args(g, "--eval-frames")
 
@@ -645,7 +648,7 @@ def _run_fig8(a) -> None:
         raise UsageError(f"--envs {a.envs} cannot cover {max(counts)} rooms (each room needs an environment)")
     _check_out_dir("--out", a.out)
     cfgs = fig8_grid(frames, seeds=range(a.first_seed, a.first_seed + a.seeds), room_counts=counts,
-                     methods=a.methods or FIG8_METHODS, envs=a.envs, checkpoint_every=a.checkpoint_every,
+                     methods=a.methods or FIG8_METHODS, envs=a.envs, mgcl=a.mgcl, checkpoint_every=a.checkpoint_every,
                      threads_per_worker=a.threads)
     if a.executor == "local":
         _check_evaluation(a.eval_frames, a.eval_episodes_per_goal, max(c.num_goals for c in cfgs))

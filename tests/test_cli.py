@@ -334,6 +334,13 @@ def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no
     assert sorted((c.rooms, c.method, c.seed, c.total_frames) for c in cfgs) == sorted(
         (k, m, s, 3000 * k // 4) for k in (4, 8) for m in ("gen-a3c", "gen-a3c+loop+mapper") for s in (0, 1))
     assert eval_frames == 700
+    assert not any(c.mgcl for c in cfgs) and {c.envs for c in cfgs} == {16}
+    no_work.clear()
+    rc, _, err = cli(["fig8", "--seeds", "1", "--rooms", "4", "--frames", "3000", "--mgcl", "--envs", "64",
+                      "--out", str(tmp_path)], capsys)
+    assert rc == 0, err
+    (_, cfgs, *_), = no_work
+    assert len(cfgs) == 5 and all(c.mgcl and c.envs == 64 for c in cfgs)
 
 
 @pytest.mark.parametrize("args, message", [
