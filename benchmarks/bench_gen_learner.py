@@ -42,9 +42,12 @@ METHODS = ("gen-a3c", "gen-a3c+loop+mapper")
 GRID_ENVS = GeneralisationConfig().envs
 
 
-def _learners(envs: list[int]) -> list[tuple[str, str, int]]:
-    """``(label, implementation, envs)``: the stepwise and batched learners at the grid's envs, then batched at more."""
-    out = [(f"stepwise, {GRID_ENVS} envs", "stepwise", GRID_ENVS), (f"batched, {GRID_ENVS} envs", "batched", GRID_ENVS)]
+def _learners(envs: list[int], mgcl: bool = False) -> list[tuple[str, str, int]]:
+    """``(label, implementation, envs)``: the stepwise and batched learners at the grid's envs, then batched at more.
+
+    With ``mgcl`` the stepwise learner (which has no MgCl) is left out and the batched learners relabel."""
+    out = [] if mgcl else [(f"stepwise, {GRID_ENVS} envs", "stepwise", GRID_ENVS)]
+    out.append((f"batched, {GRID_ENVS} envs", "batched", GRID_ENVS))
     return out + [(f"batched, {e} envs", "batched", e) for e in envs if e != GRID_ENVS]
 
 
@@ -68,32 +71,33 @@ def _learner_files_modified() -> bool:
 
 def speed(a) -> dict:
     rooms = [load_room(n) for n in GeneralisationConfig(rooms=4).scenes]
-    learners = _learners(a.envs)
+    learners = _learners(a.envs, a.mgcl)
     runs = {m: {label: [] for label, _, _ in learners} for m in a.methods}
     for r in range(a.repeats):
         for method in a.methods:
             order = learners if r % 2 == 0 else learners[::-1]
             for label, impl, envs in order:
                 cfg = GeneralisationConfig(method=method, rooms=4, envs=envs, total_frames=a.frames, seed=a.seed,
-                                           checkpoint_every=0, threads_per_worker=a.threads)
+                                           checkpoint_every=0, threads_per_worker=a.threads, mgcl=a.mgcl)
                 m = _measure(cfg, rooms, impl)
                 m.pop("curve"), m.pop("stats")
                 runs[method][label].append(m)
                 print(f"round {r + 1}: {method:20s} {label:20s} {m['fps']:7.0f} frames/s", flush=True)
-    base = f"stepwise, {GRID_ENVS} envs"
+    base = learners[0][0]
     summary = {}
     for method, per in runs.items():
         fps = {label: [x["fps"] for x in xs] for label, xs in per.items()}
         # each round's ratio is of two measurements taken next to each other
         summary[method] = {label: {"fps_mean": float(np.mean(v)), "fps_each": [round(x, 1) for x in v],
-                                   "ratio_to_stepwise": float(np.mean(v) / np.mean(fps[base])),
+                                   "ratio_to_baseline": float(np.mean(v) / np.mean(fps[base])),
                                    "ratio_each_round": [round(x / y, 3) for x, y in zip(v, fps[base])]}
                            for label, v in fps.items()}
-    print("\nmethod               learner              frames/s   vs stepwise")
+    print(f"\nmethod               learner              frames/s   vs {base}")
     for method, per in summary.items():
         for label, s in per.items():
-            print(f"{method:20s} {label:20s} {s['fps_mean']:8.0f}   {s['ratio_to_stepwise']:5.2f}x")
+            print(f"{method:20s} {label:20s} {s['fps_mean']:8.0f}   {s['ratio_to_baseline']:5.2f}x")
     return {"benchmark": "gen-learner", "rooms": list(GeneralisationConfig(rooms=4).scenes), "frames": a.frames,
+            "mgcl": a.mgcl, "baseline": base,
             "repeats": a.repeats, "seed": a.seed, "fps_counted_from": a.frames // 10, "summary": summary,
             "runs": runs}
 
@@ -123,6 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--envs", type=int, nargs="*", default=[], help="environments of extra batched learners")
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: all cores, as train() sets)")
+    ap.add_argument("--mgcl", action="store_true", help="speed: the batched learners with MgCl (no stepwise one)")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     a.frames = a.frames or (200_000 if a.learning else 20_000)
