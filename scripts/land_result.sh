@@ -7,6 +7,7 @@ set -euo pipefail
 REPO="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 FROZEN="$1" REL="$2" MESSAGE="$3"
 [ -f "$FROZEN/$REL" ] || { echo "land_result: $FROZEN/$REL was not written" >&2; exit 1; }
+mkdir -p "$(dirname "$REPO/$REL")"
 cp "$FROZEN/$REL" "$REPO/$REL"
 for i in 1 2 3 4 5 6; do  # another commit may hold the index for a moment
     ( cd "$REPO" && git add "$REL" && git commit -q -m "$MESSAGE" -- "$REL" ) && exit 0
