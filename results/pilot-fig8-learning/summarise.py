@@ -2,10 +2,13 @@
 
     python results/pilot-fig8-learning/summarise.py > results/pilot-fig8-learning/table.md
 
-Reads every ``*/rooms4_*.json`` here, and as the baseline the first FRAMES frames of the stored
+Reads every ``*/rooms*_*.json`` here, and as the baseline the first FRAMES frames of the stored
 Fig. 8 grid's 4-room runs of the same models (results/fig8, seeds 0-2, default settings).
 Scores are episodes per 2000 frames over the 20 targets (mgvn.experiments.complete_curve);
 ``last 10% / oracle``: the last 10% of the (first FRAMES frames of the) run over the shortest-path policy's score in the same rooms.
+``take-off / plateau``: the frames rule (mgvn.generalisation.frames_rule) on the whole run: the 50,000-frame block
+where the score first rose by 5% of the oracle, and ``F``, the frames at the end of the first block after which two
+blocks in a row rose by less ("still rising": none yet).
 """
 import glob
 import json
@@ -15,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mgvn.experiments import complete_curve
+from mgvn.generalisation.frames_rule import BLOCK_FRAMES, plateau
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -27,8 +31,15 @@ def row(name, r, frames):
     oracle = r["final_eval"]["oracle"]["episodes_per_2000_frames"]
     n = max(1, round(len(c) * 0.1))
     ts = r.get("train_stats", {})
-    out = [name, r["config"]["method"], str(r["seed"])] + [f"{b:.1f}" for b in blocks]
+    cfg = r["config"]
+    setting = f"{cfg['rooms']} rooms, {cfg['envs']} envs" + (", MgCl" if cfg.get("mgcl") else "") + \
+        (f", lr {cfg['lr']:g}" if cfg["lr"] != 7e-4 else "")
+    out = [name, cfg["method"], setting, str(r["seed"])] + [f"{b:.1f}" for b in blocks]
     out.append(f"{c[-n:].mean() / oracle:.3f}")
+    p = plateau(complete_curve(r), oracle)
+    k = BLOCK_FRAMES // 1000
+    out.append(("-" if p.takeoff_block is None else f"{p.takeoff_block * k}-{(p.takeoff_block + 1) * k}k") + " / "
+               + (f"F = {p.frames:,}" if p.frames else p.status))
     ctl = r.get("controls")
     if ctl:
         t, h = ctl["training"], ctl["held_out"]
@@ -44,7 +55,7 @@ def row(name, r, frames):
 
 def main(frames=150_000):
     rows = []
-    for f in sorted(glob.glob(str(HERE / "*" / "rooms4_*.json"))):
+    for f in sorted(glob.glob(str(HERE / "*" / "rooms*_*.json"))):
         r = json.loads(Path(f).read_text())
         rows.append(row(Path(f).parent.name, r, frames))
     for f in sorted(glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c_seed*.json"))
@@ -53,14 +64,14 @@ def main(frames=150_000):
         out, nb = row("grid (default, 500k run)", r, frames)
         rows.append((out, nb))
     nb = max(n for _, n in rows)
-    head = ["run", "method", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
-        ["last 10% / oracle", "entropy / ln 3 (test eps.)",
+    head = ["run", "method", "setting", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
+        ["last 10% / oracle", "take-off / plateau", "entropy / ln 3 (test eps.)",
          "training rooms: policy / random / shuffled / freq. walk", "held-out: policy / random / shuffled / freq. walk",
          "A3C grad norm / aux", "train s"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for out, n in rows:
-        out = out[:3 + n] + [""] * (nb - n) + out[3 + n:]
+        out = out[:4 + n] + [""] * (nb - n) + out[4 + n:]
         print("| " + " | ".join(out) + " |")
 
 
