@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mgvn.generalisation.frames_rule import BLOCK_FRAMES, block_means, plateau
+from mgvn.generalisation.frames_rule import BLOCK_FRAMES, block_means, first_block_reaching, plateau, training_frames
 
 W = BLOCK_FRAMES // 2000  # curve points per block
 
@@ -60,3 +60,17 @@ def test_the_stored_4_room_pilot_had_not_levelled_off_at_600k():
     assert len(p.blocks) == 12 and round(p.blocks[-1], 1) == 62.9
     assert p.takeoff_block == 8  # 350-400k: 17.5 -> 400-450k: 30.6, the first gain of 5% of the oracle
     assert p.status == "still rising"
+
+
+def test_training_frames_take_the_later_of_plateau_and_target():
+    # oracle 100: a pause (gains 3, 2) at 23-25, then rising again: the plateau fires at block 2, the 0.4 target later
+    c = curve_of([2, 10, 20, 23, 25, 38, 45, 47, 48])
+    assert plateau(c, 100).plateau_block == 2
+    assert first_block_reaching(c, 100) == 6
+    assert training_frames(c, 100) == (7 * BLOCK_FRAMES, "0.4 of the oracle")
+    # a plateau above the target: the plateau decides
+    c = curve_of([2, 20, 45, 60, 62, 63])
+    assert training_frames(c, 100) == (4 * BLOCK_FRAMES, "plateau")
+    # a level below the target, or none yet: no F, and why
+    assert training_frames(curve_of([2, 10, 20, 21, 22]), 100) == (None, "plateau at 150,000 frames below 0.4 of the oracle")
+    assert training_frames(curve_of([2, 10, 20, 30]), 100) == (None, "no plateau yet (still rising)")

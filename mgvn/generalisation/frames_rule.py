@@ -11,10 +11,17 @@ shortest-path policy's score in the same rooms) and ``gain_i = block_i - block_{
 
 - **take-off** is the first block whose gain is at least ``threshold``;
 - the **plateau** is the first block at or after take-off after which :data:`PLATEAU_BLOCKS`
-  blocks in a row each gain less than ``threshold``; ``F(k)`` is the frames at its end.
+  blocks in a row each gain less than ``threshold``;
+- the **target** is the first block whose score reaches :data:`TARGET_FRACTION` of the oracle;
+- ``F(k)`` (:func:`training_frames`) is the frames at the end of whichever of the two comes later.
 
 A curve that never took off has no plateau (its first blocks gain little because nothing is
 learned yet, which is not a level reached); one whose last blocks are still rising has none yet.
+The target is there because a pause is not a plateau: on the 4-room pilot with 64 environments
+two blocks gained 6.8 and 6.2 (under 5% of the oracle, 8.8) at 0.23-0.30 of the oracle, and the
+next gained 13.0. A comparison of Fig. 8 needs models at 0.3 of the oracle in their training
+rooms (:data:`mgvn.claims.FIG8_LEARNED_FRACTION`); the pilot is one seed of the best model, so it
+is asked for 0.4, a margin for the grid's other seeds.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ WINDOW_FRAMES = 2000
 BLOCK_FRAMES = 50_000
 PLATEAU_FRACTION = 0.05
 PLATEAU_BLOCKS = 2
+TARGET_FRACTION = 0.4
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,3 +93,27 @@ def plateau(curve: Sequence[float], oracle: float, fraction: float = PLATEAU_FRA
                 level = j
                 break
     return Plateau(tuple(float(b) for b in blocks), float(threshold), takeoff, level)
+
+
+def first_block_reaching(curve: Sequence[float], oracle: float, fraction: float = TARGET_FRACTION) -> int | None:
+    """The first whole block whose mean score is ``fraction`` of ``oracle`` or more (None: none is)."""
+    hit = np.flatnonzero(block_means(curve) >= fraction * oracle)
+    return int(hit[0]) if len(hit) else None
+
+
+def training_frames(curve: Sequence[float], oracle: float) -> tuple[int | None, str]:
+    """``F``, the frames a room count trains by the pilot's curve, and why: ``(frames, reason)``.
+
+    ``frames`` is the end of the later of the plateau (:func:`plateau`) and the first block at
+    :data:`TARGET_FRACTION` of the oracle (:func:`first_block_reaching`); None while either is missing,
+    with ``reason`` saying which (the pilot must then run longer).
+    """
+    p = plateau(curve, oracle)
+    reach = first_block_reaching(curve, oracle)
+    if p.plateau_block is None:
+        return None, f"no plateau yet ({p.status})"
+    if reach is None:
+        return None, f"plateau at {p.frames:,} frames below {TARGET_FRACTION:g} of the oracle"
+    block = max(p.plateau_block, reach)
+    why = "plateau" if p.plateau_block >= reach else f"{TARGET_FRACTION:g} of the oracle"
+    return (block + 1) * BLOCK_FRAMES, why

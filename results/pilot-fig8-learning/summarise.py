@@ -6,9 +6,9 @@ Reads every ``*/rooms*_*.json`` here, and as the baseline the first FRAMES frame
 Fig. 8 grid's 4-room runs of the same models (results/fig8, seeds 0-2, default settings).
 Scores are episodes per 2000 frames over the 20 targets (mgvn.experiments.complete_curve);
 ``last 10% / oracle``: the last 10% of the (first FRAMES frames of the) run over the shortest-path policy's score in the same rooms.
-``take-off / plateau``: the frames rule (mgvn.generalisation.frames_rule) on the whole run: the 50,000-frame block
-where the score first rose by 5% of the oracle, and ``F``, the frames at the end of the first block after which two
-blocks in a row rose by less ("still rising": none yet).
+``take-off / plateau / F``: the frames rule (mgvn.generalisation.frames_rule) on the whole run: the 50,000-frame block
+where the score first rose by 5% of the oracle; the frames at the end of the first block after which two blocks in a
+row rose by less ("still rising": none yet); ``F``, the later of that and the first block at 0.4 of the oracle.
 """
 import glob
 import json
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from mgvn.experiments import complete_curve
-from mgvn.generalisation.frames_rule import BLOCK_FRAMES, plateau
+from mgvn.generalisation.frames_rule import BLOCK_FRAMES, plateau, training_frames
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -38,8 +38,9 @@ def row(name, r, frames):
     out.append(f"{c[-n:].mean() / oracle:.3f}")
     p = plateau(complete_curve(r), oracle)
     k = BLOCK_FRAMES // 1000
+    frames, why = training_frames(complete_curve(r), oracle)
     out.append(("-" if p.takeoff_block is None else f"{p.takeoff_block * k}-{(p.takeoff_block + 1) * k}k") + " / "
-               + (f"F = {p.frames:,}" if p.frames else p.status))
+               + (f"{p.frames:,}" if p.frames else p.status) + " / " + (f"**{frames:,}** ({why})" if frames else why))
     ctl = r.get("controls")
     if ctl:
         t, h = ctl["training"], ctl["held_out"]
@@ -65,7 +66,7 @@ def main(frames=150_000):
         rows.append((out, nb))
     nb = max(n for _, n in rows)
     head = ["run", "method", "setting", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
-        ["last 10% / oracle", "take-off / plateau", "entropy / ln 3 (test eps.)",
+        ["last 10% / oracle", "take-off / plateau / F", "entropy / ln 3 (test eps.)",
          "training rooms: policy / random / shuffled / freq. walk", "held-out: policy / random / shuffled / freq. walk",
          "A3C grad norm / aux", "train s"]
     print("| " + " | ".join(head) + " |")
