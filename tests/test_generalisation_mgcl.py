@@ -120,7 +120,7 @@ def test_runs_without_mgcl_keep_their_name_and_identity():
     cfg = GeneralisationConfig(method="gen-a3c", rooms=12, seed=0, total_frames=500_000)
     assert run_name(cfg) == "rooms12_5goals_gen-a3c_seed0"
     assert "mgcl" not in run_identity(cfg)
-    stored = json.loads((ROOT / "results/fig8/rooms12_5goals_gen-a3c_seed0.json").read_text())
+    stored = json.loads((ROOT / "results/fig8-500k/rooms12_5goals_gen-a3c_seed0.json").read_text())
     mine = GeneralisationConfig(**{k: v for k, v in stored["config"].items()
                                    if k in GeneralisationConfig.__dataclass_fields__})
     assert identity_hash(run_identity(mine, stored["eval_frames"], stored["eval_episodes_per_goal"])) == \
