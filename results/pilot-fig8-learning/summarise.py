@@ -1,9 +1,11 @@
 """The pilot table: training-room score per 50,000 frames, entropy, and the controls of each run.
 
-    python results/pilot-fig8-learning/summarise.py > results/pilot-fig8-learning/table.md
+    python results/pilot-fig8-learning/summarise.py [FRAMES [EVERY]] > results/pilot-fig8-learning/table.md
+
+EVERY (default 1) prints every EVERY-th 50,000-frame block only (2: the blocks ending at 100k, 200k, ...).
 
 Reads every ``*/rooms*_*.json`` here, and as the baseline the first FRAMES frames of the stored
-Fig. 8 grid's 4-room runs of the same models (results/fig8, seeds 0-2, default settings).
+Fig. 8 grid's 4-room runs of the same models (results/fig8-500k, seeds 0-2, default settings).
 Scores are episodes per 2000 frames over the 20 targets (mgvn.experiments.complete_curve);
 ``last 10% / oracle``: the last 10% of the (first FRAMES frames of the) run over the shortest-path policy's score in the same rooms.
 ``take-off / plateau / F``: the frames rule (mgvn.generalisation.frames_rule) on the whole run: the 50,000-frame block
@@ -25,9 +27,9 @@ ROOT = HERE.parents[1]
 W = 25  # 2000-frame windows per 50,000 frames
 
 
-def row(name, r, frames):
+def row(name, r, frames, every=1):
     c = complete_curve(r)[:frames // 2000]
-    blocks = [c[i:i + W].mean() for i in range(0, len(c), W)]
+    blocks = [c[i:i + W].mean() for i in range(0, len(c) - W + 1, W)][every - 1::every]
     oracle = r["final_eval"]["oracle"]["episodes_per_2000_frames"]
     n = max(1, round(len(c) * 0.1))
     ts = r.get("train_stats", {})
@@ -54,18 +56,19 @@ def row(name, r, frames):
     return out, len(blocks)
 
 
-def main(frames=150_000):
+def main(frames=150_000, every=1):
     rows = []
     for f in sorted(glob.glob(str(HERE / "*" / "rooms*_*.json"))):
         r = json.loads(Path(f).read_text())
-        rows.append(row(Path(f).parent.name, r, frames))
-    for f in sorted(glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c_seed*.json"))
-                    + glob.glob(str(ROOT / "results/fig8/rooms4_5goals_gen-a3c+loop+mapper_seed*.json"))):
+        rows.append(row(Path(f).parent.name, r, frames, every))
+    for f in sorted(glob.glob(str(ROOT / "results/fig8-500k/rooms4_5goals_gen-a3c_seed*.json"))
+                    + glob.glob(str(ROOT / "results/fig8-500k/rooms4_5goals_gen-a3c+loop+mapper_seed*.json"))):
         r = json.loads(Path(f).read_text())
-        out, nb = row("grid (default, 500k run)", r, frames)
+        out, nb = row("grid (default, 500k run)", r, frames, every)
         rows.append((out, nb))
     nb = max(n for _, n in rows)
-    head = ["run", "method", "setting", "seed"] + [f"{50 * i}-{50 * (i + 1)}k" for i in range(nb)] + \
+    head = ["run", "method", "setting", "seed"] + [f"{50 * (every * (i + 1) - 1)}-{50 * every * (i + 1)}k"
+                                                   for i in range(nb)] + \
         ["last 10% / oracle", "take-off / plateau / F", "entropy / ln 3 (test eps.)",
          "training rooms: policy / random / shuffled / freq. walk", "held-out: policy / random / shuffled / freq. walk",
          "A3C grad norm / aux", "train s"]
@@ -77,4 +80,4 @@ def main(frames=150_000):
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 150_000)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 150_000, int(sys.argv[2]) if len(sys.argv) > 2 else 1)
