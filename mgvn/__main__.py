@@ -293,21 +293,24 @@ def frames_per_room_count(text: str) -> int | dict[int, int]:
 
 
 def _add_fig8_parser(sub, debug: argparse.ArgumentParser) -> None:
-    from .experiments import FIG8_METHODS, FIG8_ROOM_COUNTS
+    from .experiments import FIG8_ENVS, FIG8_FRAMES, FIG8_METHODS, FIG8_ROOM_COUNTS
 
     g = sub.add_parser("fig8", parents=[debug],
                        help="run (or continue) the Fig. 8 grid: the generalisation models, tested in unseen rooms")
     g.add_argument("--out", default="results/fig8")
     g.add_argument("--frames", type=frames_per_room_count, default=None,
                    help='training frames per run: one number, or JSON per number of rooms, e.g. \'{"4": 200000}\' '
-                        "(default: mgvn.experiments.FIG8_FRAMES, 750,000 for every room count, sized by results/pilot-fig8)")
+                        "(default: mgvn.experiments.FIG8_FRAMES, each number of rooms' F(k) from its learning pilot, "
+                        "results/pilot-fig8-learning)")
     g.add_argument("--rooms", nargs="+", type=positive_int, default=None,
-                   help=f"numbers of training rooms (default {' '.join(map(str, FIG8_ROOM_COUNTS))})")
+                   help=f"numbers of training rooms, of {' '.join(map(str, FIG8_ROOM_COUNTS))} in the paper (default: "
+                        f"those with a default F(k), {' '.join(map(str, sorted(FIG8_FRAMES)))})")
     g.add_argument("--methods", nargs="+", default=None, choices=list(FIG8_METHODS))
-    g.add_argument("--envs", type=positive_int, default=16, help="environments of each run (at least its rooms)")
-    g.add_argument("--mgcl", action="store_true",
+    g.add_argument("--envs", type=positive_int, default=FIG8_ENVS,
+                   help=f"environments of each run, at least its rooms (default {FIG8_ENVS})")
+    g.add_argument("--mgcl", action=argparse.BooleanOptionalAction, default=True,
                    help="train every model with multigoal co-learning (GeneralisationConfig.mgcl; a deviation from "
-                        "Fig. 8's models, see results/pilot-fig8-learning)")
+                        "Fig. 8's models, results/fig8/README.md); --no-mgcl: the paper's plain models (default: --mgcl)")
     _add_grid_common_args(g, "torch threads of every run (0: all cores); speed only, not part of a run's identity")
     _add_eval_args(g, "--eval-frames")
 
@@ -628,15 +631,16 @@ def _run_fig7(a) -> None:
 
 
 def _run_fig8(a) -> None:
-    from .experiments import (FIG8_FRAMES, FIG8_FRAMES_ARE_PLACEHOLDERS, FIG8_METHODS, FIG8_ROOM_COUNTS, fig8_grid,
-                              run_grid)
+    from .experiments import FIG8_FRAMES, FIG8_FRAMES_ARE_PLACEHOLDERS, FIG8_METHODS, fig8_grid, run_grid
 
-    counts = tuple(FIG8_ROOM_COUNTS if a.rooms is None else a.rooms)
+    given = a.frames if isinstance(a.frames, dict) else FIG8_FRAMES
+    counts = tuple(sorted(given) if a.rooms is None else a.rooms)
     if a.frames is None:
         frames = dict(FIG8_FRAMES)
         missing = [k for k in counts if k not in frames]
         if missing:
-            raise UsageError(f"--rooms {' '.join(map(str, missing))}: no default frames; give --frames")
+            raise UsageError(f"--rooms {' '.join(map(str, missing))}: no default frames (no pilot has given F(k) "
+                             "for it, mgvn.experiments.FIG8_FRAMES); give --frames")
     elif isinstance(a.frames, int):
         frames = {k: a.frames for k in counts}
     else:

@@ -585,11 +585,21 @@ FIG8_ROOM_COUNTS = (4, 8, 12, 16)  # Sec. V-D
 FIG8_METHODS = ("gen-a3c", "gen-a3c+invdm", "gen-a3c+loop", "gen-a3c+mapper", "gen-a3c+loop+mapper")  # Fig. 8
 FIG8_LABELS = dict(zip(FIG8_METHODS, ("A3C", "A3C+InvDM", "A3C+Loop", "A3C+Mapper", "A3C+Loop+Mapper")))  # as Fig. 8 names them
 FIG8_BUDGET_HOURS = 10.0  # the generalisation grid's compute aim on this machine (training, one run at a time)
-# Training frames per run, the same for every number of rooms as in the paper ("the same 20M steps",
-# Sec. V-D). The pilot (results/pilot-fig8/) measured two of the five models and gave 750,000; the
-# grid's first cell, run at 750,000 (results/fig8-750k/), measured all five, slower than the pilot had
-# assumed, and the same rule on those speeds (size_fig8_frames) gives this.
-FIG8_FRAMES = {k: 500_000 for k in FIG8_ROOM_COUNTS}
+# Training frames per run by learning (results/pilot-fig8-learning/, mgvn.generalisation.frames_rule): F(k), the
+# frames at which a pilot of A3C+Loop+Mapper (MgCl, FIG8_ENVS environments, a seed outside the grid's) has levelled
+# off and reached 0.4 of the oracle in its k training rooms. A number of rooms whose pilot has not run has none.
+FIG8_FRAMES = {4: 800_000}
+# DEVIATION (Sec. V-D names A3C and the auxiliary modules only): the grid's models relabel (MgCl), without which
+# they stayed at the random walk's level in their own training rooms (results/fig8/README.md); the paper's plain
+# models run beside them in the 4-room cell (book: How we read the paper, read-fig8-mgcl).
+FIG8_MGCL = True
+# The learner's environments per update: 64, about three times the frames per second of 16, learning less per
+# frame, for which its own pilot's F(k) accounts (book: How we read the paper, read-fig8-envs).
+FIG8_ENVS = 64
+# The grid before these (results/fig8-500k/), 16 environments without MgCl: 500,000 frames for every number of
+# rooms, sized by a compute budget (size_fig8_frames on the first cell's speeds, results/fig8-750k/). Its
+# models did not learn their training rooms.
+FIG8_BUDGET_FRAMES = {k: 500_000 for k in FIG8_ROOM_COUNTS}
 FIG8_FRAMES_ARE_PLACEHOLDERS = False
 FIG8_POLICY = "sampling"  # the policy whose held-out success the claims read (the greedy one is stored beside it)
 
@@ -611,7 +621,9 @@ def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
 
 def size_fig8_frames(runs: Sequence[dict], budget_hours: float = FIG8_BUDGET_HOURS, seeds: int = 3,
                      step: int = 250_000, tolerance: float = 0.05) -> dict:
-    """The rule that turns measured speeds into Fig. 8's training frames per run.
+    """The budget rule that sized the 500,000-frame grid (``results/fig8-500k/``) from measured speeds.
+
+    Its models did not learn their training rooms; today's grid trains :data:`FIG8_FRAMES`, set by learning.
 
     ``runs``: stored Fig. 8 runs, at least one of each model of :data:`FIG8_METHODS`; a model's
     speed is its runs' frames over their training wall time (``train_wall_time_s``, the held-out
@@ -646,15 +658,19 @@ def size_fig8_frames(runs: Sequence[dict], budget_hours: float = FIG8_BUDGET_HOU
 
 
 def fig8_grid(frames: dict[int, int] | None = None, seeds: Iterable[int] = (0, 1, 2),
-              room_counts: Sequence[int] = FIG8_ROOM_COUNTS, methods: Sequence[str] = FIG8_METHODS, **overrides) -> list:
+              room_counts: Sequence[int] | None = None, methods: Sequence[str] = FIG8_METHODS, **overrides) -> list:
     """The configurations of Fig. 8 (Sec. V-D): every model of ``methods`` on each number of training rooms.
 
     ``frames`` maps a number of rooms to training frames per run (default :data:`FIG8_FRAMES`);
-    ``overrides`` set any other :class:`~mgvn.generalisation.train.GeneralisationConfig` field.
-    Seeds are outermost, so a grid cut short still has every cell for its first seeds.
+    ``room_counts`` defaults to the numbers of rooms ``frames`` gives; ``overrides`` set any other
+    :class:`~mgvn.generalisation.train.GeneralisationConfig` field (default ``envs`` :data:`FIG8_ENVS`
+    and ``mgcl`` :data:`FIG8_MGCL`). Seeds are outermost, so a grid cut short still has every cell for its
+    first seeds.
     """
     gen = _gen()
     frames = dict(FIG8_FRAMES if frames is None else frames)
+    room_counts = sorted(frames) if room_counts is None else room_counts
+    overrides = {"envs": FIG8_ENVS, "mgcl": FIG8_MGCL, **overrides}
     unknown = [m for m in methods if m not in gen.METHODS]
     if unknown:
         raise ValueError(f"unknown method(s) {unknown} (choose from {', '.join(gen.METHODS)})")

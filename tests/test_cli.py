@@ -334,17 +334,20 @@ def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no
     assert sorted((c.rooms, c.method, c.seed, c.total_frames) for c in cfgs) == sorted(
         (k, m, s, 3000 * k // 4) for k in (4, 8) for m in ("gen-a3c", "gen-a3c+loop+mapper") for s in (0, 1))
     assert eval_frames == 700
-    assert not any(c.mgcl for c in cfgs) and {c.envs for c in cfgs} == {16}
+    # the grid's defaults (mgvn.experiments: FIG8_MGCL, FIG8_ENVS); --no-mgcl and --envs give the paper's plain models
+    assert all(c.mgcl and c.envs == 64 for c in cfgs)
     no_work.clear()
-    rc, _, err = cli(["fig8", "--seeds", "1", "--rooms", "4", "--frames", "3000", "--mgcl", "--envs", "64",
+    rc, _, err = cli(["fig8", "--seeds", "1", "--frames", "3000", "--no-mgcl", "--envs", "16",
                       "--out", str(tmp_path)], capsys)
     assert rc == 0, err
     (_, cfgs, *_), = no_work
-    assert len(cfgs) == 5 and all(c.mgcl and c.envs == 64 for c in cfgs)
+    assert sorted(c.rooms for c in cfgs) == [4] * 5  # the numbers of rooms with a default F(k)
+    assert all(not c.mgcl and c.envs == 16 for c in cfgs)
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--rooms", "16", "--envs", "8"], "cannot cover 16 rooms"),
+    (["--rooms", "16", "--envs", "8", "--frames", "1000"], "cannot cover 16 rooms"),
+    (["--rooms", "4", "8"], "--rooms 8: no default frames"),
     (["--frames", '{"4": 1000}', "--rooms", "4", "8"], "no frames for 8"),
     (["--frames", '{"four": 1000}'], "number of rooms"),
     (["--methods", "a3c"], "invalid choice"),

@@ -210,7 +210,8 @@ def test_a_fig8_run_goes_through_the_runner_with_its_held_out_evaluation(tmp_pat
     from mgvn.runner import attempt_run
 
     monkeypatch.setattr(gtrain, "held_out_rooms", lambda: ("Bathroom-100",))  # one held-out room keeps it short
-    cfg, = fig8_grid({1: 400}, seeds=[0], room_counts=[1], methods=["gen-a3c+loop"], envs=2, test_episodes_per_goal=2)
+    cfg, = fig8_grid({1: 400}, seeds=[0], room_counts=[1], methods=["gen-a3c+loop"], envs=2, test_episodes_per_goal=2,
+                     mgcl=False)
     first = attempt_run(cfg, tmp_path, eval_frames=400, eval_episodes_per_goal=1)
     assert first["status"] == "trained" and first["run"] == "rooms1_5goals_gen-a3c+loop_seed0"
     payload = json.loads((tmp_path / f"{first['run']}.json").read_text())
@@ -265,9 +266,29 @@ def test_fig8_frames_rule_by_hand():
         size_fig8_frames(runs, budget_hours=1.0)
 
 
-def test_the_fig8_frames_are_what_the_rule_gives_for_the_stored_first_cell():
-    from mgvn.experiments import FIG8_FRAMES, RESULTS_DIR, load_results, size_fig8_frames
+def test_the_500k_grid_frames_are_what_the_budget_rule_gives_for_the_stored_first_cell():
+    from mgvn.experiments import FIG8_BUDGET_FRAMES, RESULTS_DIR, load_results, size_fig8_frames
 
     first_cell = load_results(RESULTS_DIR / "fig8-750k")
     assert {(r["config"]["rooms"], r["config"]["seed"], r["frames"]) for r in first_cell} == {(4, 0, 750_000)}
-    assert size_fig8_frames(first_cell)["frames"] == FIG8_FRAMES
+    assert size_fig8_frames(first_cell)["frames"] == FIG8_BUDGET_FRAMES
+    assert {r["frames"] for r in load_results(RESULTS_DIR / "fig8-500k")} == {500_000}
+
+
+def test_the_fig8_frames_are_the_frames_rule_on_the_stored_learning_pilots():
+    """FIG8_FRAMES[k] is F(k) of the pilot of the grid's learner (A3C+Loop+Mapper, MgCl, FIG8_ENVS environments)."""
+    import json
+
+    from mgvn.experiments import FIG8_ENVS, FIG8_FRAMES, FIG8_MGCL, RESULTS_DIR, complete_curve
+    from mgvn.generalisation.frames_rule import training_frames
+
+    pilots = {}
+    for path in (RESULTS_DIR / "pilot-fig8-learning").glob("*/rooms*_gen-a3c+loop+mapper_mgcl_seed*.json"):
+        r = json.loads(path.read_text())
+        c = r["config"]
+        if c["envs"] == FIG8_ENVS and c["mgcl"] == FIG8_MGCL and c["lr"] == GeneralisationConfig().lr:
+            pilots.setdefault(c["rooms"], []).append(r)
+    assert set(FIG8_FRAMES) <= set(pilots)
+    for k, f in FIG8_FRAMES.items():
+        r, = pilots[k]
+        assert training_frames(complete_curve(r), r["final_eval"]["oracle"]["episodes_per_2000_frames"])[0] == f
