@@ -23,7 +23,8 @@ def test_block_means_drop_a_partial_block():
 
 
 def test_plateau_after_take_off():
-    # oracle 100: threshold 5. Flat start (gains 0, 1), take-off at block 3 (+10), rising, then two small gains
+    # oracle 100: threshold 5. Flat start (gains 0, 1), take-off at block 3 (13, over 0.1 of the oracle), rising,
+    # then two small gains
     p = plateau(curve_of([2, 2, 3, 13, 30, 50, 53, 54, 60]), oracle=100)
     assert p.threshold == 5.0
     assert p.takeoff_block == 3
@@ -34,6 +35,15 @@ def test_plateau_after_take_off():
 def test_flat_start_is_not_a_plateau():
     p = plateau(curve_of([2, 2, 2, 2, 2]), oracle=100)
     assert (p.takeoff_block, p.plateau_block, p.frames, p.status) == (None, None, None, "no take-off")
+
+
+def test_a_slow_steady_rise_takes_off_and_levels_by_its_score():
+    # gains of 3 a block (under 5% of the oracle) from the random walk's level: take-off at 0.1 of the oracle;
+    # the plateau follows at once, and F waits for 0.4 of the oracle
+    c = curve_of([1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 34, 37, 40, 43])
+    p = plateau(c, 100)
+    assert p.takeoff_block == 3 and p.plateau_block == 3
+    assert training_frames(c, 100) == (14 * BLOCK_FRAMES, "0.4 of the oracle")
 
 
 def test_still_rising_needs_two_small_gains():
@@ -58,7 +68,7 @@ def test_the_stored_4_room_pilot_had_not_levelled_off_at_600k():
     r = json.loads(path.read_text())
     p = plateau(r["curve"][:r["frames"] // 2000], r["final_eval"]["oracle"]["episodes_per_2000_frames"])
     assert len(p.blocks) == 12 and round(p.blocks[-1], 1) == 62.9
-    assert p.takeoff_block == 8  # 350-400k: 17.5 -> 400-450k: 30.6, the first gain of 5% of the oracle
+    assert p.takeoff_block == 7  # 350-400k: 17.5, the first block at 0.1 of the oracle (174.6)
     assert p.status == "still rising"
 
 

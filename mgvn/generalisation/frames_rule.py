@@ -9,7 +9,8 @@ The score is the training curve (episodes per 2000 frames over all targets) aver
 blocks of :data:`BLOCK_FRAMES`. With ``threshold = PLATEAU_FRACTION * oracle`` (the
 shortest-path policy's score in the same rooms) and ``gain_i = block_i - block_{i-1}``:
 
-- **take-off** is the first block whose gain is at least ``threshold``;
+- **take-off** is the first block whose score reaches :data:`TAKEOFF_FRACTION` of the oracle's: the
+  score has left the random walk's level (about 0.01 of the oracle's);
 - the **plateau** is the first block at or after take-off after which :data:`PLATEAU_BLOCKS`
   blocks in a row each gain less than ``threshold``;
 - the **target** is the first block whose score reaches :data:`TARGET_FRACTION` of the oracle;
@@ -17,6 +18,9 @@ shortest-path policy's score in the same rooms) and ``gain_i = block_i - block_{
 
 A curve that never took off has no plateau (its first blocks gain little because nothing is
 learned yet, which is not a level reached); one whose last blocks are still rising has none yet.
+Take-off was first the first block to *gain* 5% of the oracle; the 8-room pilot rose by 2-5% a
+block from the random walk's level to 0.2 of the oracle and so never took off by that reading,
+which left its plateau, and F, undefined however long it trained.
 The target is there because a pause is not a plateau: on the 4-room pilot with 64 environments
 two blocks gained 6.8 and 6.2 (under 5% of the oracle, 8.8) at 0.23-0.30 of the oracle, and the
 next gained 13.0. A comparison of Fig. 8 needs models at 0.3 of the oracle in their training
@@ -35,6 +39,7 @@ WINDOW_FRAMES = 2000
 """Frames per point of a stored training curve (:func:`mgvn.runs.record_episodes`)."""
 BLOCK_FRAMES = 50_000
 PLATEAU_FRACTION = 0.05
+TAKEOFF_FRACTION = 0.1
 PLATEAU_BLOCKS = 2
 TARGET_FRACTION = 0.4
 
@@ -84,8 +89,8 @@ def plateau(curve: Sequence[float], oracle: float, fraction: float = PLATEAU_FRA
     blocks = block_means(curve)
     threshold = fraction * oracle
     gains = np.diff(blocks)  # gains[i - 1] = blocks[i] - blocks[i - 1]
-    rising = np.flatnonzero(gains >= threshold)
-    takeoff = int(rising[0]) + 1 if len(rising) else None
+    above = np.flatnonzero(blocks >= TAKEOFF_FRACTION * oracle)
+    takeoff = int(above[0]) if len(above) else None
     level = None
     if takeoff is not None:
         for j in range(takeoff, len(blocks) - run):
