@@ -327,6 +327,8 @@ def test_gradient_trace_needs_one_synchronous_learner_and_unknown_update_is_refu
 
 
 def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no_work, tmp_path):
+    from mgvn.experiments import FIG8_FRAMES
+
     rc, _, err = cli(["fig8", "--seeds", "2", "--rooms", "4", "8", "--methods", "gen-a3c", "gen-a3c+loop+mapper",
                       "--frames", '{"4": 3000, "8": 6000}', "--eval-frames", "700", "--out", str(tmp_path)], capsys)
     assert rc == 0, err
@@ -341,13 +343,14 @@ def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no
                       "--out", str(tmp_path)], capsys)
     assert rc == 0, err
     (_, cfgs, *_), = no_work
-    assert sorted(c.rooms for c in cfgs) == [4] * 5  # the numbers of rooms with a default F(k)
+    assert sorted({c.rooms for c in cfgs}) == sorted(FIG8_FRAMES)  # the numbers of rooms with a default F(k)
+    assert len(cfgs) == 5 * len(FIG8_FRAMES)
     assert all(not c.mgcl and c.envs == 16 for c in cfgs)
 
 
 @pytest.mark.parametrize("args, message", [
     (["--rooms", "16", "--envs", "8", "--frames", "1000"], "cannot cover 16 rooms"),
-    (["--rooms", "4", "8"], "--rooms 8: no default frames"),
+    (["--rooms", "4", "12"], "--rooms 12: no default frames"),
     (["--frames", '{"4": 1000}', "--rooms", "4", "8"], "no frames for 8"),
     (["--frames", '{"four": 1000}'], "number of rooms"),
     (["--methods", "a3c"], "invalid choice"),
