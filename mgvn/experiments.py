@@ -593,8 +593,9 @@ FIG8_FRAMES = {4: 800_000, 8: 1_750_000}
 # they stayed at the random walk's level in their own training rooms (results/fig8/README.md); the paper's plain
 # models run beside them in the 4-room cell (book: How we read the paper, read-fig8-mgcl).
 FIG8_MGCL = True
-# The learner's environments per update: 64, about three times the frames per second of 16, learning less per
-# frame, for which its own pilot's F(k) accounts (book: How we read the paper, read-fig8-envs).
+# The learner's environments per update: 64, about twice the frames per second of 16 (benchmarks/results/
+# gen-learner*.json), learning less per frame, for which its own pilot's F(k) accounts (book: How we read the
+# paper, read-fig8-envs).
 FIG8_ENVS = 64
 # The grid before these (results/fig8-500k/), 16 environments without MgCl: 500,000 frames for every number of
 # rooms, sized by a compute budget (size_fig8_frames on the first cell's speeds, results/fig8-750k/). Its
