@@ -66,6 +66,13 @@ def _keep(x: torch.Tensor | None, reset: torch.Tensor | None):
     return x if x is None or reset is None else x * (~reset).float().unsqueeze(-1)
 
 
+def _loop_prev_action(prev_action: torch.Tensor | None, reset: torch.Tensor | None) -> torch.Tensor:
+    """The loop head's previous actions: ``-1`` (none) where an episode begins; an error if none were given."""
+    if prev_action is None:
+        raise ValueError("the loop head needs prev_action (B,) long, -1 where there is none")
+    return prev_action if reset is None else torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+
+
 class GeneralisationNet(nn.Module):
     """Fig. 3 over features ``f_s, f_g: (B, D)``; heads switched on by ``invdm``, ``loop``, ``matching``.
 
@@ -168,10 +175,7 @@ class GeneralisationNet(nn.Module):
 
         x_loop = None
         if self.loop is not None:
-            if prev_action is None:
-                raise ValueError("the loop head needs prev_action long, -1 where there is none")
-            if reset is not None:
-                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            prev_action = _loop_prev_action(prev_action, reset)
             inp = torch.cat([rows, one_hot_actions(prev_action).reshape(-1, NUM_ACTIONS)], dim=-1)
             x_loop = proj(inp, self.loop.lstm.weight_ih, self.loop.lstm.bias_ih, 2)
         return Inputs(proj(rows, self.lstm.weight_ih, self.lstm.bias_ih, 0),
@@ -198,10 +202,7 @@ class GeneralisationNet(nn.Module):
         (up to the order of float sums), with the layers that read the views looked up instead of computed."""
         x_loop = None
         if self.loop is not None:
-            if prev_action is None:
-                raise ValueError("the loop head needs prev_action (B,) long, -1 where there is none")
-            if reset is not None:
-                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            prev_action = _loop_prev_action(prev_action, reset)
             x_loop = (tables.loop[states] + tables.loop_actions[prev_action.clamp(min=-1) + 1]).unsqueeze(0)
         x = Inputs(tables.lstm[states].unsqueeze(0), tables.pair[states].unsqueeze(0), x_loop)
         logits, value, loop_logits, state = self._unroll_inputs(x, tables.goal[goals].unsqueeze(0), state,
@@ -271,10 +272,7 @@ class GeneralisationNet(nn.Module):
         parts = [F.relu(self.fc_1(h_s)), self.pair(f_s, f_g)]
         loop_logits, h_b, c_b = None, None, None
         if self.loop is not None:
-            if prev_action is None:
-                raise ValueError("the loop head needs prev_action (B,) long, -1 where there is none")
-            if reset is not None:
-                prev_action = torch.where(reset, torch.full_like(prev_action, -1), prev_action)
+            prev_action = _loop_prev_action(prev_action, reset)
             loop_logits, hb_out, (h_b, c_b) = self.loop(f_s, prev_action, (_keep(state.h_b, reset),
                                                                            _keep(state.c_b, reset)))
             parts.append(hb_out)  # Sec. IV-B: "the intermediate output will also participate"
