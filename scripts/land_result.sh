@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Copy one result file that a run wrote in a frozen checkout into this repository and commit it alone
-# (the extra-seed scripts of results/fig6 and results/fig7 land each run this way as it finishes).
+# (the extra-seed scripts of results/fig6 and results/fig7 and results/fig8/grid.sh land each run this way).
 #
 #   bash scripts/land_result.sh FROZEN RESULT_PATH MESSAGE     # RESULT_PATH relative to the repository root
 set -euo pipefail
