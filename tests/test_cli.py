@@ -350,12 +350,16 @@ def test_fig8_passes_its_grid_of_room_counts_and_models_to_the_runner(capsys, no
 
 @pytest.mark.parametrize("args, message", [
     (["--rooms", "16", "--envs", "8", "--frames", "1000"], "cannot cover 16 rooms"),
-    (["--rooms", "4", "12"], "--rooms 12: no default frames"),
+    (["--rooms", "4", "16"], "--rooms 16: no default frames"),  # FIG8_FRAMES without 16 (monkeypatched below)
     (["--frames", '{"4": 1000}', "--rooms", "4", "8"], "no frames for 8"),
     (["--frames", '{"four": 1000}'], "number of rooms"),
     (["--methods", "a3c"], "invalid choice"),
 ])
-def test_fig8_refuses_bad_arguments_in_one_line(args, message, capsys, no_work, tmp_path):
+def test_fig8_refuses_bad_arguments_in_one_line(args, message, capsys, no_work, tmp_path, monkeypatch):
+    import mgvn.experiments
+
+    monkeypatch.setattr(mgvn.experiments, "FIG8_FRAMES",
+                        {k: f for k, f in mgvn.experiments.FIG8_FRAMES.items() if k != 16})  # 16 without its pilot's F
     rc, _, err = cli(["fig8", "--out", str(tmp_path), *args], capsys)
     assert rc == 2 and message in err, err
     assert no_work == []
