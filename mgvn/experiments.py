@@ -612,6 +612,33 @@ def fig8_model(result: Mapping) -> str:
     return cfg["method"] + ("+mgcl" if cfg.get("mgcl") else "")
 
 
+FIG8_PILOT_METHOD = "gen-a3c+loop+mapper"  # the model whose pilot sets F(k) (the paper's best, Sec. V-D)
+
+
+def fig8_pilots(folder: str | Path | None = None) -> dict[int, dict]:
+    """``rooms -> result`` of the stored pilots that set :data:`FIG8_FRAMES`: :data:`FIG8_PILOT_METHOD`
+    with the grid's learner (:data:`FIG8_MGCL`, :data:`FIG8_ENVS`, the default learning rate).
+
+    ``folder``: default ``results/pilot-fig8-learning``. Two pilots of one number of rooms raise a
+    ``ValueError`` (which of them sets ``F(k)`` would be ambiguous).
+    """
+    from .generalisation.train import GeneralisationConfig
+
+    folder = Path(folder) if folder is not None else RESULTS_DIR / "pilot-fig8-learning"
+    lr = GeneralisationConfig().lr
+    out: dict[int, dict] = {}
+    for path in sorted(folder.glob(f"*/rooms*_{FIG8_PILOT_METHOD}_mgcl_seed*.json")):
+        r = read_result(path)
+        c = r["config"]
+        if c["method"] == FIG8_PILOT_METHOD and c["envs"] == FIG8_ENVS and bool(c["mgcl"]) == FIG8_MGCL \
+                and c["lr"] == lr:
+            if int(c["rooms"]) in out:
+                raise ValueError(f"two pilots of {c['rooms']} rooms in {folder}: {path.parent.name} and "
+                                 f"{out[int(c['rooms'])]['pilot_dir']}")
+            out[int(c["rooms"])] = {**r, "pilot_dir": path.parent.name}
+    return out
+
+
 def fig8_grid_hours(frames: int, ms_per_frame: float, seeds: int = 3) -> float:
     """Training hours of the Fig. 8 grid at ``frames`` per run, one run at a time.
 

@@ -276,19 +276,36 @@ def test_the_500k_grid_frames_are_what_the_budget_rule_gives_for_the_stored_firs
 
 
 def test_the_fig8_frames_are_the_frames_rule_on_the_stored_learning_pilots():
-    """FIG8_FRAMES[k] is F(k) of the pilot of the grid's learner (A3C+Loop+Mapper, MgCl, FIG8_ENVS environments)."""
-    import json
-
-    from mgvn.experiments import FIG8_ENVS, FIG8_FRAMES, FIG8_MGCL, RESULTS_DIR, complete_curve
+    """FIG8_FRAMES[k] is F(k) of the pilot of the grid's learner (A3C+Loop+Mapper, MgCl, FIG8_ENVS environments);
+    a number of rooms whose pilot gave no F has none."""
+    from mgvn.experiments import FIG8_ENVS, FIG8_FRAMES, FIG8_MGCL, complete_curve, fig8_pilots
     from mgvn.generalisation.frames_rule import training_frames
 
-    pilots = {}
-    for path in (RESULTS_DIR / "pilot-fig8-learning").glob("*/rooms*_gen-a3c+loop+mapper_mgcl_seed*.json"):
-        r = json.loads(path.read_text())
-        c = r["config"]
-        if c["envs"] == FIG8_ENVS and c["mgcl"] == FIG8_MGCL and c["lr"] == GeneralisationConfig().lr:
-            pilots.setdefault(c["rooms"], []).append(r)
+    pilots = fig8_pilots()
+    assert all(r["config"]["envs"] == FIG8_ENVS and r["config"]["mgcl"] == FIG8_MGCL for r in pilots.values())
     assert set(FIG8_FRAMES) <= set(pilots)
-    for k, f in FIG8_FRAMES.items():
-        r, = pilots[k]
-        assert training_frames(complete_curve(r), r["final_eval"]["oracle"]["episodes_per_2000_frames"])[0] == f
+    for k, r in pilots.items():
+        f, _ = training_frames(complete_curve(r), r["final_eval"]["oracle"]["episodes_per_2000_frames"])
+        assert FIG8_FRAMES.get(k) == f, k
+
+
+def test_fig8_pilots_selects_the_grids_learner_and_refuses_two_of_one_count(tmp_path):
+    import json
+
+    from mgvn.experiments import fig8_pilots
+
+    def write(name, rooms, **cfg):
+        d = tmp_path / name
+        d.mkdir()
+        config = {"method": "gen-a3c+loop+mapper", "rooms": rooms, "envs": 64, "mgcl": True,
+                  "lr": GeneralisationConfig().lr, **cfg}
+        (d / f"rooms{rooms}_5goals_gen-a3c+loop+mapper_mgcl_seed20.json").write_text(json.dumps({"config": config}))
+
+    write("a", 4)
+    write("b", 4, envs=16)  # another learner: not the grid's
+    write("c", 4, lr=0.0014)
+    write("d", 8)
+    assert {k: r["pilot_dir"] for k, r in fig8_pilots(tmp_path).items()} == {4: "a", 8: "d"}
+    write("e", 8)
+    with pytest.raises(ValueError, match="two pilots of 8 rooms"):
+        fig8_pilots(tmp_path)
