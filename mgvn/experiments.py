@@ -587,7 +587,8 @@ FIG8_LABELS = dict(zip(FIG8_METHODS, ("A3C", "A3C+InvDM", "A3C+Loop", "A3C+Mappe
 FIG8_BUDGET_HOURS = 10.0  # the generalisation grid's compute aim on this machine (training, one run at a time)
 # Training frames per run by learning (results/pilot-fig8-learning/, mgvn.generalisation.frames_rule): F(k), the
 # frames at which a pilot of A3C+Loop+Mapper (MgCl, FIG8_ENVS environments, a seed outside the grid's) has levelled
-# off and reached 0.4 of the oracle in its k training rooms. A number of rooms whose pilot has not run has none.
+# off and reached 0.4 of the oracle in its k training rooms. A number of rooms whose pilot has not run, or gave no
+# F (16: its pilot never reached 0.3 of the oracle and collapsed, results/pilot-fig8-learning/README.md), has none.
 FIG8_FRAMES = {4: 800_000, 8: 1_750_000, 12: 3_150_000}
 # DEVIATION (Sec. V-D names A3C and the auxiliary modules only): the grid's models relabel (MgCl), without which
 # they stayed at the random walk's level in their own training rooms (results/fig8/README.md); the paper's plain
