@@ -14,15 +14,14 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-from mgvn.experiments import load_results
+from mgvn.experiments import FIG8_LABELS, load_results
 
 HERE = Path(__file__).resolve().parent
 SHORT = {"random": "random", "shuffled_targets": "shuffled", "action_frequency_walk": "freq walk"}
 
 
 def model(r):
-    return r["config"]["method"].removeprefix("gen-").replace("a3c", "A3C").replace("invdm", "InvDM") \
-        .replace("loop", "Loop").replace("mapper", "Mapper") + (", MgCl" if r["config"].get("mgcl") else "")
+    return FIG8_LABELS[r["config"]["method"]] + (", MgCl" if r["config"].get("mgcl") else "")
 
 
 def main(rooms):
