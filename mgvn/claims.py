@@ -629,7 +629,8 @@ def select(records: Sequence[dict], claims: Sequence[str] | str | None = None, l
     return [r for r in records if (level == "all" or r["level"] == level) and (claims is None or r["claim"] in claims)]
 
 
-def _interval(r: dict) -> str:
+def interval_text(r: dict) -> str:
+    """A record's estimate and 95% interval in points, ``+1.9 [+0.2, +3.6]`` (the estimate alone without one)."""
     est = _pct(r["estimate"])
     return est if math.isnan(r["low"]) else f"{est} [{_pct(r['low'])}, {_pct(r['high'])}]"
 
@@ -656,7 +657,7 @@ def format_table(records: Sequence[dict], level: str = "claim", claims: Sequence
         else:
             last = str(r["seeds"])
         cols = [r["claim"]] + ([r["text"]] if text else []) + ([] if by_claim else [r["cell"]]) + \
-            [f"**{v}**", _interval(r), poi, last]
+            [f"**{v}**", interval_text(r), poi, last]
         lines.append("| " + " | ".join(cols) + " |")
     return "\n".join(lines)
 
