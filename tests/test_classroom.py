@@ -117,7 +117,7 @@ SECRETS = ("prose of the SPL solution", "np.maximum", "R = r[t] + g", "prose of 
 
 RIGHT_SPL = "    s, l, p = (np.asarray(x, dtype=float) for x in (s, l, p))\n" \
             "    return float(np.mean(s * l / np.maximum(np.maximum(p, l), 1e-12)))"
-# the mistake the issue names: SPL without max(p, l)
+# the common mistake: SPL without max(p, l)
 WRONG_SPL = "    s, l, p = (np.asarray(x, dtype=float) for x in (s, l, p))\n" \
             "    return float(np.mean(np.where(s > 0, l / np.where(p > 0, p, 1), 0.0)))"
 WRONG_RETURNS = "    out, R = np.zeros_like(r, dtype=float), np.asarray(v, dtype=float)\n" \
